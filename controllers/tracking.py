@@ -50,16 +50,22 @@ class Gains:
     omega^2 and 2 zeta omega: the loops scale with the model's inertia and mass.
     """
 
-    omega_xy: float = 2.5  # horizontal position/velocity loop
-    zeta_xy: float = 1.3
+    omega_xy: float = 2.1  # horizontal position/velocity loop
+    zeta_xy: float = 1.5
     omega_z: float = 5.0  # altitude loop
     zeta_z: float = 1.0
-    omega_att: float = 14.0  # roll and pitch
+    omega_att: float = 16.5  # roll and pitch
     zeta_att: float = 0.7
-    omega_yaw: float = 12.0
-    zeta_yaw: float = 1.0
+    omega_yaw: float = 24.0
+    zeta_yaw: float = 0.7
     yaw_accel: float = 15.0  # rad/s^2: yaw deceleration the rate command plans with
     along_frac: float = 0.6  # position gain along the velocity set-point, fraction of Kp
+    speed_band: float = 0.03  # speed envelope: the speed predicted speed_lead s ahead is held
+    #   below |v_sp| plus this fraction by clipping the acceleration along the velocity (0: off)
+    speed_lead: float = 0.15  # s: the attitude loop's lag, over which the tilt already set acts
+    speed_gain: float = 15.0  # 1/s: how fast a predicted speed outside the band is brought back
+    catchup_deadband: float = 0.1  # m: behind its reference by more than this, a quad may ...
+    catchup_gain: float = 1.0  # ... exceed the band by this times the excess, m/s per m
     motor_comp: float = 1.0  # 0: no lag compensation, 1: dead-beat inversion of the motor lag
     max_tilt: float = float(np.radians(35.0))  # rad: the horizontal acceleration is capped
     max_ref_error: float = 0.3  # m: anti-windup of the integrated velocity reference
@@ -71,6 +77,9 @@ class Gains:
                      "omega_yaw", "zeta_yaw", "yaw_accel", "max_ref_error"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"gain {name}={getattr(self, name)!r} is not allowed: must be > 0")
+        for name in ("speed_band", "speed_lead", "speed_gain", "catchup_deadband", "catchup_gain"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"gain {name}={getattr(self, name)!r} is not allowed: must be >= 0")
         if not 0 < self.max_tilt < np.pi / 2:
             raise ValueError(f"max_tilt={self.max_tilt!r} is not allowed: must be in (0, pi/2)")
         if not 0 <= self.min_thrust_frac < 1:
@@ -137,6 +146,29 @@ def control_law(p: QuadParams, g: Gains, dt: float, x: ca.SX, cmd: ca.SX) -> tup
     u = v_sp / _norm(v_sp) * ca.fmin(1.0, _norm(v_sp) / 0.1)
     e_along = ca.dot(err, u) * u
     a_xy = a_ff + kp * (err - e_along) + g.along_frac * kp * e_along + kv * (v_sp - vel[0:2])
+    if g.speed_band > 0:
+        # Speed envelope. A turning quad speeds up: its tilt lags the rotating acceleration
+        # command, so part of the centripetal thrust acts along the velocity. Clipping the
+        # commanded acceleration alone does not stop it; clipping it against the speed predicted
+        # speed_lead s ahead from the present tilt does. The lower bound holds only while the
+        # velocity is within 45 degrees of the set-point (else it would push along the present
+        # velocity while the set-point turns away, at the border). Path corrections across the
+        # velocity are untouched; near hover (|v_sp| < 0.3 m/s) the band widens by up to
+        # 0.5 m/s so that it never hinders position holding.
+        spd_sp = _norm(v_sp)
+        spd = _norm(vel[0:2])
+        t_hat = vel[0:2] / ca.fmax(spd, 0.05)
+        a_now = g_abs * rot[0:2, 2] / ca.fmax(rot[2, 2], 0.5)  # the thrust's horizontal accel
+        spd_pred = spd + g.speed_lead * ca.dot(a_now, t_hat)
+        widen = 0.5 * ca.fmax(0.0, 1.0 - spd_sp / 0.3)
+        # a quad far behind its reference (it braked at the border) may catch up faster
+        lag = ca.fmax(0.0, ca.dot(err, u) - g.catchup_deadband)
+        hi = (1.0 + g.speed_band) * spd_sp + widen + g.catchup_gain * lag
+        aligned = ca.dot(t_hat, v_sp) > 0.7 * spd_sp  # within 45 degrees of the set-point
+        lo = ca.if_else(aligned, (1.0 - g.speed_band) * spd_sp - widen, -1e3)
+        a_t = ca.dot(a_xy, t_hat)
+        a_t_ok = ca.fmin(ca.fmax(a_t, g.speed_gain * (lo - spd_pred)), g.speed_gain * (hi - spd_pred))
+        a_xy = a_xy + (a_t_ok - a_t) * t_hat
     a_max = g_abs * np.tan(g.max_tilt)
     a_xy = a_xy * ca.fmin(1.0, a_max / _norm(a_xy))
     a_z = g.omega_z**2 * (alt - pos[2]) - 2 * g.zeta_z * g.omega_z * vel[2]

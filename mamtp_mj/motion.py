@@ -85,12 +85,15 @@ def pursuer_velocity(
     target_xy: np.ndarray,
     task: TaskConfig,
     has_target: np.ndarray | None = None,
+    repulse_pos: np.ndarray | None = None,
 ) -> np.ndarray:
     """Velocity of every pursuer for one step (Eq. 8 to 10), m/s, speed exactly ``pursuer_speed``.
 
     ``heading`` is the already-integrated phi_{t+1}; ``target_xy`` [..., n, 2] the current target of
     each pursuer (ignored where ``has_target`` is False). Without the APF the velocity is
     v_p * (cos phi, sin phi), a unicycle's; with it, v_p * unit(gamma * A_q + rp_i).
+    ``repulse_pos`` (default ``pos``): the positions the pursuer-pursuer repulsion e_ij is
+    evaluated at (Pursuit3D passes predicted ones; the 2D model never does).
     """
     a_q = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
     if not task.apf:
@@ -98,7 +101,8 @@ def pursuer_velocity(
     e_ti = _unit(target_xy - pos)
     if has_target is not None:
         e_ti = e_ti * has_target[..., None]
-    rp = task.apf_alpha * apf_repulsion(pos, task) + task.apf_beta * e_ti
+    rp = (task.apf_alpha * apf_repulsion(pos if repulse_pos is None else repulse_pos, task)
+          + task.apf_beta * e_ti)
     direction = _unit(task.apf_gamma * a_q + rp)
     # gamma * A_q + rp can vanish only in a measure-zero tie; fall back on the heading there
     degenerate = norm2(direction)[..., None] < 0.5

@@ -66,10 +66,18 @@ class Pursuit2D:
         num_envs: int = 1,
         seed: int | Sequence[int] | None = None,
         auto_reset: bool = True,
+        collision_distance: float | None = None,
     ) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs={num_envs} is not allowed: must be at least 1")
+        if collision_distance is not None and not collision_distance >= task.body_diameter:
+            raise ValueError(f"collision_distance={collision_distance!r} is not allowed: must be "
+                             f"at least body_diameter={task.body_diameter}")
         self.task = task
+        # pursuer-pursuer collisions are judged at this centre distance (m): the task's R_i, or
+        # more in training (TrainConfig.collision_margin), never less
+        self.collision_distance = task.body_diameter if collision_distance is None else float(
+            collision_distance)
         self.num_envs = int(num_envs)
         self.auto_reset = auto_reset
         self.n, self.m = task.n_pursuers, task.n_evaders
@@ -177,7 +185,7 @@ class Pursuit2D:
 
         caught = capture_matrix(p0, p1, e0, e1, alive0, task) & run[:, None, None]  # [B, n, m]
         captured = caught.any(axis=1)  # [B, m]
-        collided = (collision_pairs(p0, p1, task).any(axis=1) | contact) & run
+        collided = (collision_pairs(p0, p1, task, self.collision_distance).any(axis=1) | contact) & run
         crashed = crashed & run & ~collided
         captor = caught.any(axis=2)
         own_taken = captured[self._rows, np.maximum(self.assignment, 0)]

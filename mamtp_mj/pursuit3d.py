@@ -52,6 +52,8 @@ class SimConfig:
     border_brake: float = 4.0  # m/s^2: deceleration planned toward the arena border
     border_lag: float = 0.2  # s: how late a quad answers a braking set-point (attitude, motors)
     turn_ff_tau: float = 0.25  # s: low-pass of the turn rate whose centripetal feed-forward is used
+    evader_ff_tau: float = 0.0  # s: the same for the evaders' turn (of their path velocity)
+    apf_lead: float = 0.1  # s: pursuers repel each other from their positions predicted this far
     crash_tilt_deg: float = 75.0  # a body z-axis tilted more than this is a flip
     crash_altitude_error: float = 1.0  # m from the flight altitude: loss of altitude
 
@@ -66,6 +68,9 @@ class SimConfig:
             raise ValueError(f"border_brake={self.border_brake!r}: must be > 0 m/s^2")
         if not self.border_lag >= 0:
             raise ValueError(f"border_lag={self.border_lag!r}: must be >= 0 s")
+        for name in ("turn_ff_tau", "evader_ff_tau", "apf_lead"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name}={getattr(self, name)!r}: must be >= 0 s")
         if not self.crash_altitude_error > 0:
             raise ValueError(f"crash_altitude_error={self.crash_altitude_error!r}: must be > 0 m")
 
@@ -119,7 +124,8 @@ class Pursuit3D(Pursuit2D):
         self.altitude_error = 0.0
         self.tracking_error = 0.0
         self._estimate_ready = False
-        self._turn_lp = np.zeros(task.n_pursuers)
+        self._turn_lp = np.zeros(task.n_pursuers + task.n_evaders)
+        self._e_dir: np.ndarray | None = None
         super().__init__(task, num_envs=1, seed=seed, auto_reset=False)
 
     # ---- scene bookkeeping ----
@@ -162,7 +168,8 @@ class Pursuit3D(Pursuit2D):
         self._estimate_ready = True
         self.controller.reset(self.true_state(), thrust=self.data.act[self.scene.act_idx])
         self._greyed = np.zeros(self.m, dtype=bool)
-        self._turn_lp = np.zeros(self.n)
+        self._turn_lp = np.zeros(self.n + self.m)
+        self._e_dir = None
         self._warnings = self._warning_count()
         self.altitude_error = 0.0
         self.tracking_error = 0.0
@@ -190,8 +197,11 @@ class Pursuit3D(Pursuit2D):
         # toward the estimated targets). Each quad tracks a reference that the 2D model's own
         # functions advance with it: the controller's integral of the path velocity, stopped by
         # the border at once as in 2D (the quad brakes and comes back to it; no offset remains).
+        # the pursuers repel each other from where they will be when their quads have answered
+        # (apf_lead s ahead at their estimated velocity): the 2D model answers at once, a quad not
+        est_v = self.navigator.state[None, :n, 7:9] if self._estimate_ready else 0.0
         v_p = pursuer_velocity(est_p, head1, gather_targets(est_e, self.assignment), task,
-                               has_target)[0]
+                               has_target, repulse_pos=est_p + self.sim.apf_lead * est_v)[0]
         true0 = self.true_state()
         ref = self.controller.reference
         ref = true0[:, :2] if ref is None else ref
@@ -200,10 +210,18 @@ class Pursuit3D(Pursuit2D):
         ref_e1 = evader_step(ref_e[None], self.e_alive, true0[None, :n, :2], self.eta, task)[0]
         v_e = (ref_e1 - ref_e) / task.dt
         vel_path = np.concatenate([v_p, v_e])
-        rate = wrap_angle(head1[0] - head0[0]) / task.dt
-        tau = self.sim.turn_ff_tau
-        self._turn_lp = rate if tau == 0 else self._turn_lp + (1.0 - math.exp(-task.dt / tau)) * (
-            rate - self._turn_lp)
+        rate_p = wrap_angle(head1[0] - head0[0]) / task.dt
+        # an evader's turn rate: how its path velocity turned since the last step
+        e_dir = np.arctan2(v_e[:, 1], v_e[:, 0])
+        moving = np.linalg.norm(v_e, axis=1) > 1e-6
+        rate_e = np.zeros(self.m)
+        if self._e_dir is not None:
+            rate_e = np.where(moving, wrap_angle(e_dir - self._e_dir) / task.dt, 0.0)
+        self._e_dir = np.where(moving, e_dir, self._e_dir if self._e_dir is not None else e_dir)
+        rate = np.concatenate([rate_p, rate_e])
+        tau = np.concatenate([np.full(n, self.sim.turn_ff_tau), np.full(self.m, self.sim.evader_ff_tau)])
+        keep = np.exp(-task.dt / np.maximum(tau, 1e-12))  # 0 where tau = 0: no low-pass
+        self._turn_lp = keep * self._turn_lp + (1.0 - keep) * rate
         contact = False
         crashed = False
         alt = task.altitude
@@ -217,9 +235,9 @@ class Pursuit3D(Pursuit2D):
                                                 np.concatenate([vel_sp, v_e]))
                 # centripetal feed-forward from the low-passed turn rate: a sustained turn gets
                 # it in full, a policy that alternates left and right every step gets none
-                acc_ff = np.zeros((n + self.m, 2))
-                acc_ff[:n, 0] = -self._turn_lp * vel_all[:n, 1]
-                acc_ff[:n, 1] = self._turn_lp * vel_all[:n, 0]
+                acc_ff = np.empty((n + self.m, 2))
+                acc_ff[:, 0] = -self._turn_lp * vel_all[:, 1]
+                acc_ff[:, 1] = self._turn_lp * vel_all[:, 0]
                 thrust = self.controller.thrusts(
                     est,
                     vel_all,

@@ -86,12 +86,14 @@ def capture_matrix(
     return (d <= task.capture_radius) & alive[:, None, :]
 
 
-def collision_pairs(p0: np.ndarray, p1: np.ndarray, task: TaskConfig) -> np.ndarray:
+def collision_pairs(p0: np.ndarray, p1: np.ndarray, task: TaskConfig,
+                    distance: float | None = None) -> np.ndarray:
     """``[B, P]`` for the P = n(n-1)/2 pairs i < j (``np.triu_indices(n, 1)`` order): pursuers i
-    and j came within R_i of each other during the step (swept)."""
+    and j came within ``distance`` (m; default R_i, the task's body diameter) of each other during
+    the step (swept)."""
     i, j = np.triu_indices(p0.shape[1], 1)
     d = swept_min_distance(p0[:, i], p1[:, i], p0[:, j], p1[:, j])
-    return d <= task.body_diameter
+    return d <= (task.body_diameter if distance is None else distance)
 
 
 def gather_targets(e_pos: np.ndarray, assignment: np.ndarray) -> np.ndarray:

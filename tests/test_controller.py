@@ -214,6 +214,8 @@ def test_bad_inputs_are_value_errors(params, ctrl):
         ctrl.thrusts(np.zeros((2, 12)), np.zeros((2, 2)), np.zeros(2), np.zeros(2), 1.5)
     with pytest.raises(ValueError, match="omega_att"):
         Gains(omega_att=-1.0)
+    with pytest.raises(ValueError, match="speed_band"):
+        Gains(speed_band=-0.01)
     with pytest.raises(ValueError, match="dt"):
         TrackingController(params, dt=0.0, compiled=False)
 

@@ -35,7 +35,7 @@ def test_sustained_turn_at_the_maximum_rate(relative_speed):
     assert fig["heading_rms_deg"] <= 5.0, fig
     assert fig["altitude_err_m"] <= 0.05, fig
     assert fig["speed_rms_frac"] <= 0.05, fig
-    assert fig["speed_err_frac"] <= 0.12, fig  # peak of the turn-in transient
+    assert fig["speed_err_frac"] <= 0.05, fig  # the peak: held by the speed envelope
 
 
 @pytest.mark.parametrize("relative_speed", [1.0, 1.2])
@@ -46,8 +46,8 @@ def test_ninety_degree_heading_step(relative_speed):
     fig = turn_figures(f, speed, TASK.altitude)
     assert fig["heading_rms_deg"] <= 5.0, fig
     assert fig["altitude_err_m"] <= 0.05, fig
-    assert fig["speed_rms_frac"] <= 0.06, fig  # 4.6 % at 1.16 m/s, 5.1 % at 1.39 m/s
-    assert fig["speed_err_frac"] <= 0.12, fig  # peak of the turn-in transient
+    assert fig["speed_rms_frac"] <= 0.05, fig
+    assert fig["speed_err_frac"] <= 0.05, fig  # the peak: held by the speed envelope
     # settled: heading within 1 degree over the last second
     err = np.degrees(np.abs((f.yaw - f.yaw_sp + np.pi) % (2 * np.pi) - np.pi))
     assert np.max(err[f.time > f.time[-1] - 1.0]) < 1.0

@@ -113,6 +113,28 @@ def test_velocity_with_apf_by_hand():
     np.testing.assert_allclose(v[0], expected[0], atol=1e-12)
 
 
+def test_repulsion_at_other_positions_changes_only_e_ij_by_hand():
+    # pursuers 1.0 m apart (beyond D_cz) feel no repulsion: pursuer 0 flies its heading (0, 1).
+    # Repelled from predicted positions 0.5 m apart: weight (0.7 - 0.5) / 0.5 = 0.4, so
+    # 0.5 (0, 1) + 0.4 (-1, 0) = (-0.4, 0.5), unit (-0.4, 0.5) / sqrt(0.41). No target term.
+    task = TASK.replace(n_pursuers=2, n_evaders=2)
+    pos = np.array([[0.0, 0.0], [1.0, 0.0]])
+    heading = np.array([math.pi / 2, math.pi])
+    no_target = np.array([False, False])
+    v = pursuer_velocity(pos, heading, np.zeros((2, 2)), task, no_target)
+    np.testing.assert_allclose(v[0], [0.0, 1.16], atol=1e-12)
+    np.testing.assert_array_equal(
+        pursuer_velocity(pos, heading, np.zeros((2, 2)), task, no_target, repulse_pos=pos), v)
+    ahead = np.array([[0.25, 0.0], [0.75, 0.0]])
+    v = pursuer_velocity(pos, heading, np.zeros((2, 2)), task, no_target, repulse_pos=ahead)
+    np.testing.assert_allclose(v[0], 1.16 * np.array([-0.4, 0.5]) / math.sqrt(0.41), atol=1e-12)
+    # the target term still points from the pursuer's own position, not the predicted one
+    target = np.array([[0.0, 2.0], [0.0, 2.0]])
+    v_t = pursuer_velocity(pos, heading, target, task, repulse_pos=ahead)
+    # 0.5 (0, 1) + 0.4 (-1, 0) + 0.3 (0, 1) = (-0.4, 0.8)
+    np.testing.assert_allclose(v_t[0], 1.16 * np.array([-0.4, 0.8]) / math.sqrt(0.8), atol=1e-12)
+
+
 def test_velocity_degenerate_tie_falls_back_on_the_heading():
     # pursuer 0 at 0 heading 0 with no target: 0.5 (1, 0) + (-0.5, 0) = 0 (up to rounding);
     # the direction is then the heading, at full speed

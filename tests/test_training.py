@@ -130,6 +130,9 @@ def test_run_folder_contents(tiny_run: Path) -> None:
             "return_p0", "return_p2", "train_return_p1", "leader"} <= set(rows[0])
     # 4 envs of 25 steps fill the 300-slot buffer within 3 steps of episodes: DAO leads
     assert int(rows[-1]["leader"]) in (0, 1, 2)
+    # one snapshot per evaluation, named by its episode
+    snaps = sorted(p.name for p in (tiny_run / "snapshots").iterdir())
+    assert snaps == [f"policy_ep{int(r['episode']):06d}.pt" for r in rows]
 
 
 def test_checkpoint_round_trips_with_weights_only(tiny_run: Path) -> None:

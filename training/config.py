@@ -61,6 +61,14 @@ class TrainConfig:
     turn_penalty: float = 0.0  # training-only reward shaping: minus this times the squared
     #   change of each pursuer's action from the last step (0 = the paper's reward); a smooth
     #   policy flies in MuJoCo as in 2D (docs/pursuit3d.md)
+    collision_margin: float = 0.0  # training-only, m: the training environments judge a
+    #   pursuer-pursuer collision at body_diameter + this centre distance (evaluation keeps the
+    #   task's); a policy that keeps this much room flies in MuJoCo as in 2D (docs/pursuit3d.md)
+    velocity_lag: float = 0.0  # training-only, s: the training environments' agents answer their
+    #   velocity commands with this first-order lag (mamtp_mj.lagged2d; 0 = the paper's model),
+    #   as a quadrotor does; evaluation keeps the task's model (docs/pursuit3d.md)
+    apf_lead: float = 0.0  # training-only, s, with velocity_lag: pursuers repel each other from
+    #   their positions predicted this far ahead, as in Pursuit3D (SimConfig.apf_lead)
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 
@@ -127,6 +135,12 @@ def _validate(c: TrainConfig) -> None:
         _fail("gamma", c.gamma, "must be in [0, 1)")
     if not 0.0 < c.tau <= 1.0:
         _fail("tau", c.tau, "must be in (0, 1]")
+    if c.apf_lead < 0:
+        _fail("apf_lead", c.apf_lead, "must be >= 0 (s)")
+    if c.velocity_lag < 0:
+        _fail("velocity_lag", c.velocity_lag, "must be >= 0 (s)")
+    if c.collision_margin < 0:
+        _fail("collision_margin", c.collision_margin, "must be >= 0 (m)")
     if c.turn_penalty < 0:
         _fail("turn_penalty", c.turn_penalty, "must be >= 0")
     for name in ("actor_lr", "critic_lr"):

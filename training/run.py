@@ -4,7 +4,8 @@ evaluation, metrics, atomic checkpoints, learning curves, resume.
 Run folder: ``config.toml`` (resolved [task] and [train]), ``run.json`` (seed, wall time,
 counters), ``metrics.csv`` (one row per evaluation), ``checkpoint.pt`` + ``replay.pt`` (the
 full state, for ``--resume``), ``policy.pt`` (actors + leader, for ``mamtp eval``),
-``returns.png`` and ``steps.png``.
+``policy_best.pt`` (the best evaluation's), ``snapshots/policy_epNNNNNN.pt`` (every evaluated
+policy), ``returns.png`` and ``steps.png``.
 """
 
 from __future__ import annotations
@@ -134,6 +135,23 @@ def _make_envs(env_fn: Callable[..., Any], task: TaskConfig, cfg: TrainConfig, e
     ])
 
 
+def training_env_fn(cfg: TrainConfig) -> Callable[[TaskConfig, int, int], Any]:
+    """``env_fn(task, num_envs, seed)`` of the training environments: the 2D model, with the
+    training-only ``collision_margin`` and, when ``velocity_lag`` > 0, its lagged variant."""
+    from mamtp_mj.lagged2d import LaggedPursuit2D
+    from mamtp_mj.pursuit2d import Pursuit2D
+
+    def env_fn(task: TaskConfig, num_envs: int, env_seed: int) -> Any:
+        distance = task.body_diameter + cfg.collision_margin
+        if cfg.velocity_lag > 0:
+            return LaggedPursuit2D(task, num_envs=num_envs, seed=env_seed,
+                                   collision_distance=distance, velocity_lag=cfg.velocity_lag,
+                                   apf_lead=cfg.apf_lead)
+        return Pursuit2D(task, num_envs=num_envs, seed=env_seed, collision_distance=distance)
+
+    return env_fn
+
+
 def train(
     config: str | Path | dict | tuple[TaskConfig, TrainConfig],
     out_dir: str | Path | None = None,
@@ -152,12 +170,6 @@ def train(
     ``env_fn(task, num_envs, seed)`` and ``evaluate_fn`` replace the 2D model and
     ``evaluate_2d`` (tests).
     """
-    if env_fn is None:
-        from mamtp_mj.pursuit2d import Pursuit2D
-
-        def env_fn(task: TaskConfig, num_envs: int, env_seed: int) -> Any:
-            return Pursuit2D(task, num_envs=num_envs, seed=env_seed)
-
     evaluate_fn = evaluate_fn or evaluate_2d
     if episodes is not None and (not isinstance(episodes, int) or episodes < 1):
         raise RunError(f"episodes={episodes!r} is not allowed: must be a positive integer")
@@ -238,7 +250,7 @@ def train(
     # streams re-seeded from (seed, episode): a resumed run draws fresh, reproducible episodes
     rng = np.random.default_rng(_seed_int(seed, 2, episode))
     sample_gen = torch.Generator().manual_seed(_seed_int(seed, 3, episode))
-    env = _make_envs(env_fn, task, cfg, _seed_int(seed, 4, episode))
+    env = _make_envs(env_fn or training_env_fn(cfg), task, cfg, _seed_int(seed, 4, episode))
     obs = env.reset()
 
     next_eval = (episode // cfg.eval_every + 1) * cfg.eval_every
@@ -284,11 +296,14 @@ def train(
         with open(metrics_path, "a", newline="") as fh:
             csv.DictWriter(fh, fieldnames=columns).writerow(
                 {k: ("" if v is None else v) for k, v in row.items()})
+        state = _policy_state(agent, cfg, task, leader, episode, env_steps, seed)
+        # every evaluated policy is kept (65 KB for 3v3): a run can be screened in MuJoCo
+        (run_dir / "snapshots").mkdir(exist_ok=True)
+        save_atomic(state, run_dir / "snapshots" / f"policy_ep{episode:06d}.pt")
         score = evaluation_score(res, task.max_steps)
         if score > best_score:
             best_score = score
-            save_atomic(_policy_state(agent, cfg, task, leader, episode, env_steps, seed),
-                        run_dir / "policy_best.pt")
+            save_atomic(state, run_dir / "policy_best.pt")
         return row
 
     bar = None
