@@ -244,6 +244,12 @@ def test_shipped_config_loads() -> None:
     root = Path(__file__).resolve().parents[1]
     task, cfg = load_config(root / "configs" / "train" / "3v3_dao_matd3.toml")
     assert task.n_pursuers == 3 and cfg.algo == "dao-matd3"
+    # the shipped policy's config: the same with a training-only collision margin
+    shipped_task, shipped = load_config(root / "configs" / "train" / "3v3_dao_matd3_margin.toml")
+    assert shipped_task == task and shipped.collision_margin == 0.2
+    assert shipped.replace(collision_margin=0.0, episodes=cfg.episodes) == cfg
+    run_task, run = load_config(root / "training" / "shipped" / "config.toml")
+    assert run_task == task and run == shipped
 
 
 def test_update_rate_benchmark_reports_both_variants() -> None:
