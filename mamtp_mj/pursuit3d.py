@@ -197,8 +197,8 @@ class Pursuit3D(Pursuit2D):
         # toward the estimated targets). Each quad tracks a reference that the 2D model's own
         # functions advance with it: the controller's integral of the path velocity, stopped by
         # the border at once as in 2D (the quad brakes and comes back to it; no offset remains).
-        # the pursuers repel each other from where they will be when their quads have answered
-        # (apf_lead s ahead at their estimated velocity): the 2D model answers at once, a quad not
+        # The pursuers repel each other from where they will be once their quads have answered
+        # (apf_lead s ahead at the estimated velocity): the 2D model answers at once, a quad not.
         est_v = self.navigator.state[None, :n, 7:9] if self._estimate_ready else 0.0
         v_p = pursuer_velocity(est_p, head1, gather_targets(est_e, self.assignment), task,
                                has_target, repulse_pos=est_p + self.sim.apf_lead * est_v)[0]
