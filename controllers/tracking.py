@@ -144,7 +144,8 @@ def control_law(p: QuadParams, g: Gains, dt: float, x: ca.SX, cmd: ca.SX) -> tup
     # along the velocity set-point the position gain is along_frac * kp (a softer catch-up
     # with the 2D path keeps the speed steady); across it, kp
     u = v_sp / _norm(v_sp) * ca.fmin(1.0, _norm(v_sp) / 0.1)
-    e_along = ca.dot(err, u) * u
+    s_along = ca.dot(err, u)  # m: how far the reference is ahead along the set-point
+    e_along = s_along * u
     a_xy = a_ff + kp * (err - e_along) + g.along_frac * kp * e_along + kv * (v_sp - vel[0:2])
     if g.speed_band > 0:
         # Speed envelope. A turning quad speeds up: its tilt lags the rotating acceleration
@@ -162,7 +163,7 @@ def control_law(p: QuadParams, g: Gains, dt: float, x: ca.SX, cmd: ca.SX) -> tup
         spd_pred = spd + g.speed_lead * ca.dot(a_now, t_hat)
         widen = 0.5 * ca.fmax(0.0, 1.0 - spd_sp / 0.3)
         # a quad far behind its reference (it braked at the border) may catch up faster
-        lag = ca.fmax(0.0, ca.dot(err, u) - g.catchup_deadband)
+        lag = ca.fmax(0.0, s_along - g.catchup_deadband)
         hi = (1.0 + g.speed_band) * spd_sp + widen + g.catchup_gain * lag
         aligned = ca.dot(t_hat, v_sp) > 0.7 * spd_sp  # within 45 degrees of the set-point
         lo = ca.if_else(aligned, (1.0 - g.speed_band) * spd_sp - widen, -1e3)

@@ -125,6 +125,10 @@ class Pursuit3D(Pursuit2D):
         self.tracking_error = 0.0
         self._estimate_ready = False
         self._turn_lp = np.zeros(task.n_pursuers + task.n_evaders)
+        # per policy step, the low-pass of the turn rates keeps this much of the old value
+        # (pursuers: turn_ff_tau, evaders: evader_ff_tau; 0 where tau = 0: no low-pass)
+        tau = np.repeat([self.sim.turn_ff_tau, self.sim.evader_ff_tau], [task.n_pursuers, task.n_evaders])
+        self._ff_keep = np.exp(-task.dt / np.maximum(tau, 1e-12))
         self._e_dir: np.ndarray | None = None
         super().__init__(task, num_envs=1, seed=seed, auto_reset=False)
 
@@ -199,7 +203,7 @@ class Pursuit3D(Pursuit2D):
         # the border at once as in 2D (the quad brakes and comes back to it; no offset remains).
         # The pursuers repel each other from where they will be once their quads have answered
         # (apf_lead s ahead at the estimated velocity): the 2D model answers at once, a quad not.
-        est_v = self.navigator.state[None, :n, 7:9] if self._estimate_ready else 0.0
+        est_v = self.navigator.state[None, :n, 7:9]
         v_p = pursuer_velocity(est_p, head1, gather_targets(est_e, self.assignment), task,
                                has_target, repulse_pos=est_p + self.sim.apf_lead * est_v)[0]
         true0 = self.true_state()
@@ -219,9 +223,7 @@ class Pursuit3D(Pursuit2D):
             rate_e = np.where(moving, wrap_angle(e_dir - self._e_dir) / task.dt, 0.0)
         self._e_dir = np.where(moving, e_dir, self._e_dir if self._e_dir is not None else e_dir)
         rate = np.concatenate([rate_p, rate_e])
-        tau = np.concatenate([np.full(n, self.sim.turn_ff_tau), np.full(self.m, self.sim.evader_ff_tau)])
-        keep = np.exp(-task.dt / np.maximum(tau, 1e-12))  # 0 where tau = 0: no low-pass
-        self._turn_lp = keep * self._turn_lp + (1.0 - keep) * rate
+        self._turn_lp = self._ff_keep * self._turn_lp + (1.0 - self._ff_keep) * rate
         contact = False
         crashed = False
         alt = task.altitude

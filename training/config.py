@@ -67,8 +67,8 @@ class TrainConfig:
     velocity_lag: float = 0.0  # training-only, s: the training environments' agents answer their
     #   velocity commands with this first-order lag (mamtp_mj.lagged2d; 0 = the paper's model),
     #   as a quadrotor does; evaluation keeps the task's model (docs/pursuit3d.md)
-    apf_lead: float = 0.0  # training-only, s, with velocity_lag: pursuers repel each other from
-    #   their positions predicted this far ahead, as in Pursuit3D (SimConfig.apf_lead)
+    apf_lead: float = 0.0  # training-only, s: pursuers repel each other from their positions
+    #   predicted this far ahead, as in Pursuit3D (SimConfig.apf_lead)
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 

@@ -137,13 +137,14 @@ def _make_envs(env_fn: Callable[..., Any], task: TaskConfig, cfg: TrainConfig, e
 
 def training_env_fn(cfg: TrainConfig) -> Callable[[TaskConfig, int, int], Any]:
     """``env_fn(task, num_envs, seed)`` of the training environments: the 2D model, with the
-    training-only ``collision_margin`` and, when ``velocity_lag`` > 0, its lagged variant."""
+    training-only ``collision_margin`` and, when ``velocity_lag`` or ``apf_lead`` is > 0, its
+    lagged variant (which with no lag is the paper's model, so ``apf_lead`` alone still acts)."""
     from mamtp_mj.lagged2d import LaggedPursuit2D
     from mamtp_mj.pursuit2d import Pursuit2D
 
     def env_fn(task: TaskConfig, num_envs: int, env_seed: int) -> Any:
         distance = task.body_diameter + cfg.collision_margin
-        if cfg.velocity_lag > 0:
+        if cfg.velocity_lag > 0 or cfg.apf_lead > 0:
             return LaggedPursuit2D(task, num_envs=num_envs, seed=env_seed,
                                    collision_distance=distance, velocity_lag=cfg.velocity_lag,
                                    apf_lead=cfg.apf_lead)
