@@ -59,15 +59,19 @@ def format_table(rows: Sequence[tuple[str, Any]]) -> str:
 def _policy_and_task(args: argparse.Namespace) -> tuple[Callable, TaskConfig, str]:
     """The policy callable, the task it runs on, and a description.
 
-    ``--policy pursuit``: the scripted pursuer on ``--task`` (default task). Otherwise a trained
+    ``--policy pursuit`` / ``pn``: a scripted pursuer on ``--task`` (default task; ``pn`` with
+    ``observe_rates`` on). Otherwise a trained
     checkpoint (``--checkpoint``, default the shipped policy) on its own task, or on ``--task``;
     ``--set`` overrides apply to either.
     """
-    from mamtp_mj.scripted import pure_pursuit_policy
+    from mamtp_mj.scripted import proportional_navigation_policy, pure_pursuit_policy
 
     if getattr(args, "policy", None) == "pursuit":
         task = _task(args)
         return pure_pursuit_policy(task), task, "scripted pure pursuit"
+    if getattr(args, "policy", None) == "pn":  # the LOS rate is needed: observe_rates on
+        task = load_task(args.task, ["observe_rates=true", *args.overrides])
+        return proportional_navigation_policy(task), task, "scripted proportional navigation"
     import torch
 
     from mamtp_mj.task import task_from_dict
@@ -276,8 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_policy_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", choices=["pursuit"], default=None,
-                   help="a scripted policy: 'pursuit' = pure pursuit (default: the checkpoint)")
+    p.add_argument("--policy", choices=["pursuit", "pn"], default=None,
+                   help="a scripted policy: 'pursuit' = pure pursuit, 'pn' = proportional "
+                        "navigation (turns on observe_rates); default: the checkpoint")
     p.add_argument("--checkpoint", metavar="PATH", default=None,
                    help="trained checkpoint (default: the shipped 3v3 DAO-MATD3 policy)")
 

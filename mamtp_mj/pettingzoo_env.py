@@ -9,16 +9,27 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from mamtp_mj.rules import OUTCOME_NAMES, Outcome
-from mamtp_mj.task import TaskConfig
+from mamtp_mj.task import RATE_ENTRIES, TaskConfig
 
-OBS_BOUND = 2.0  # every observation entry lies in [-2, 2]: lengths over R, angles over pi
+OBS_BOUND = 2.0  # every paper observation entry lies in [-2, 2]: lengths over R, angles over pi
+
+
+def observation_bound(task: TaskConfig) -> np.ndarray:
+    """``[obs_dim]`` bound of each observation entry's magnitude: 2 for the paper's entries;
+    with ``observe_rates`` pi / w_max for the LOS rate (a wrapped angle change over w_max) and
+    1 + relative speed for the range rate (both speeds over the pursuer's, closing or opening).
+    The wrapper clips to these bounds (the 3D estimate can stray past them by its noise)."""
+    bound = np.full(task.obs_dim, OBS_BOUND, dtype=np.float32)
+    if task.observe_rates:
+        bound[-RATE_ENTRIES:] = [np.pi / task.max_turn_per_step, 1.0 + task.relative_speed]
+    return bound
 
 
 class PursuitParallelEnv(ParallelEnv):
     """One pursuit environment (2D, or 3D in MuJoCo) with the PettingZoo parallel API.
 
-    Each pursuer observes its ``8 + 2(n-1)`` vector and acts with one value in [-1, 1] (its
-    heading rate over the maximum); all pursuers end together.
+    Each pursuer observes its ``8 + 2(n-1)`` vector (2 more with ``observe_rates``) and acts
+    with one value in [-1, 1] (its heading rate over the maximum); all pursuers end together.
     """
 
     metadata = {"name": "mamtp_pursuit_v0", "render_modes": []}
@@ -31,9 +42,9 @@ class PursuitParallelEnv(ParallelEnv):
         self._sim_kwargs = sim_kwargs
         self.possible_agents = [f"pursuer_{i}" for i in range(self.task.n_pursuers)]
         self.agents: list[str] = []
+        self._bound = observation_bound(self.task)
         self.observation_spaces = {
-            a: spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(self.task.obs_dim,), dtype=np.float32)
-            for a in self.possible_agents}
+            a: spaces.Box(-self._bound, self._bound, dtype=np.float32) for a in self.possible_agents}
         self.action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
                               for a in self.possible_agents}
         self._env = self._make(seed)
@@ -56,7 +67,7 @@ class PursuitParallelEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     def _obs_dict(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        clipped = np.clip(obs[0], -OBS_BOUND, OBS_BOUND)
+        clipped = np.clip(obs[0], -self._bound, self._bound)
         return {a: clipped[i] for i, a in enumerate(self.possible_agents)}
 
     def reset(self, seed: int | None = None, options: dict | None = None):

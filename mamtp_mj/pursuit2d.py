@@ -96,6 +96,11 @@ class Pursuit2D:
         self.reassignments = np.zeros(b, dtype=np.int64)
         self.ep_return = np.zeros((b, n))
         self.active = np.ones(b, dtype=bool)
+        # perceived positions one policy step earlier, for the observation's rates
+        # (task.observe_rates); ``_fresh``: no earlier step in this episode yet
+        self._prev_p = np.zeros((b, n, 2))
+        self._prev_e = np.zeros((b, m, 2))
+        self._fresh = np.ones(b, dtype=bool)
         self._rows = np.arange(b)[:, None]
         self._ready = False
 
@@ -122,6 +127,7 @@ class Pursuit2D:
         self.reassignments[idx] = 0
         self.ep_return[idx] = 0.0
         self.active[idx] = True
+        self._fresh[idx] = True
         if allocate:
             self.assignment[idx] = self._allocate(idx)
 
@@ -129,6 +135,11 @@ class Pursuit2D:
         """Pursuer ``[B, n, 2]`` and evader ``[B, m, 2]`` positions as the pursuers perceive them
         (observation and allocation): the true ones in 2D, the estimated ones in 3D."""
         return self.p_pos, self.e_pos
+
+    def _perceived_xy_before(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pursuer and evader positions one policy step ago as perceived, for the observation's
+        rates (``observe_rates``): the recorded ones in 2D; the 3D model extrapolates back."""
+        return self._prev_p, self._prev_e
 
     def _allocate(self, idx: np.ndarray) -> np.ndarray:
         strategy = self.task.allocation
@@ -145,7 +156,9 @@ class Pursuit2D:
     def observe(self) -> np.ndarray:
         """Current observations ``[B, n, obs_dim]`` float32."""
         p_xy, e_xy = self._perceived_xy()
-        return observe(self.task, p_xy, self.p_head, self.p_turn, e_xy, self.assignment)
+        p_before, e_before = self._perceived_xy_before()
+        return observe(self.task, p_xy, self.p_head, self.p_turn, e_xy, self.assignment,
+                       p_before, e_before, self._fresh)
 
     # ---- one policy step ----
     def _advance(
@@ -172,6 +185,8 @@ class Pursuit2D:
         act = check_actions(actions, (self.num_envs, self.n))
         run = self.active
         p0, e0, alive0 = self.p_pos, self.e_pos, self.e_alive
+        if task.observe_rates:  # copies: in 3D these are views of the estimator's state
+            seen_p0, seen_e0 = (np.array(a, dtype=np.float64) for a in self._perceived_xy())
         target0 = gather_targets(e0, self.assignment)
         if run.any():
             head1, p1, e1, contact, crashed = self._advance(act, target0)
@@ -204,6 +219,9 @@ class Pursuit2D:
         self.steps = self.steps + run
         self.captures = self.captures + captured.sum(axis=1)
         self.ep_return = self.ep_return + rew
+        if task.observe_rates:
+            self._prev_p, self._prev_e = seen_p0, seen_e0
+            self._fresh = self._fresh & ~run
 
         success = ~self.e_alive.any(axis=1) & run & ~collided & ~crashed
         terminated = success | collided | crashed
@@ -227,8 +245,10 @@ class Pursuit2D:
         restart = ended if self.auto_reset else ended[:0]
         if restart.size:  # the last observation of each ended episode, before its reset
             p_xy, e_xy = self._perceived_xy()
+            p_before, e_before = self._perceived_xy_before()
             last = observe(task, p_xy[restart], self.p_head[restart], self.p_turn[restart],
-                           e_xy[restart], self.assignment[restart])
+                           e_xy[restart], self.assignment[restart], p_before[restart],
+                           e_before[restart], self._fresh[restart])
             self._reset_envs(restart, allocate=False)
         elif ended.size:
             self.active = self.active & ~done

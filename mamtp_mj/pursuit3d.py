@@ -190,6 +190,16 @@ class Pursuit3D(Pursuit2D):
         est_xy = self.navigator.state[:, :2]
         return est_xy[None, : self.n], est_xy[None, self.n:]
 
+    def _perceived_xy_before(self) -> tuple[np.ndarray, np.ndarray]:
+        """The estimate extrapolated one policy step back along its estimated velocity (the 2D
+        model's last displacement is its velocity times dt; an EKF velocity is less noisy
+        than a difference of two noisy position estimates)."""
+        if not self._estimate_ready:
+            return self.p_pos, self.e_pos
+        state = self.navigator.state
+        before = state[:, :2] - self.task.dt * state[:, 7:9]
+        return before[None, : self.n], before[None, self.n:]
+
     # ---- one policy step in MuJoCo ----
     def _advance(self, act: np.ndarray, target0: np.ndarray):
         task, n = self.task, self.n

@@ -109,12 +109,19 @@ def observe(
     p_turn: np.ndarray,
     e_pos: np.ndarray,
     assignment: np.ndarray,
+    prev_p_pos: np.ndarray | None = None,
+    prev_e_pos: np.ndarray | None = None,
+    fresh: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Observations ``[B, n, 8 + 2(n-1)]`` float32 (DESIGN.md 6).
+    """Observations ``[B, n, 8 + 2(n-1)]`` float32 (DESIGN.md 6), ``[B, n, 10 + 2(n-1)]`` with
+    ``task.observe_rates``.
 
     [(k+1)/m, psi/pi, omega/w_max, d_iT, d_iT vector (2, world frame), |alpha_iT|/pi, alpha_iT/pi,
     then for each other pursuer j in index order: d_ij, alpha_ij/pi]; lengths over R.
-    ``p_turn`` is omega/w_max in [-1, 1], the last clipped action.
+    ``p_turn`` is omega/w_max in [-1, 1], the last clipped action. With ``observe_rates`` two
+    entries follow (:func:`target_rates`), from the positions one step earlier
+    (``prev_p_pos``, ``prev_e_pos``); they are 0 where ``fresh`` [B] (first step of an episode)
+    or when no earlier positions are given.
     """
     scale = task.arena_radius
     b, n, m = p_pos.shape[0], task.n_pursuers, task.n_evaders
@@ -131,10 +138,43 @@ def observe(
     if n > 1:
         i, j = other_pairs(n)
         diff = (p_pos[:, j] - p_pos[:, i]) / scale  # [B, n(n-1), 2]: from i to j
-        out[..., 8::2] = norm2(diff).reshape(b, n, n - 1)
+        end = 8 + 2 * (n - 1)
+        out[..., 8:end:2] = norm2(diff).reshape(b, n, n - 1)
         bearing = wrap_angle(np.arctan2(diff[..., 1], diff[..., 0]) - p_head[:, i])
-        out[..., 9::2] = (bearing / np.pi).reshape(b, n, n - 1)
+        out[..., 9:end:2] = (bearing / np.pi).reshape(b, n, n - 1)
+    if task.observe_rates:
+        if prev_p_pos is None or prev_e_pos is None:
+            out[..., -2:] = 0.0
+        else:
+            rates = target_rates(task, p_pos, e_pos, prev_p_pos, prev_e_pos, assignment)
+            if fresh is not None:
+                rates = np.where(np.asarray(fresh, dtype=bool)[:, None, None], 0.0, rates)
+            out[..., -2:] = rates
     return out
+
+
+def target_rates(
+    task: TaskConfig,
+    p_pos: np.ndarray,
+    e_pos: np.ndarray,
+    prev_p_pos: np.ndarray,
+    prev_e_pos: np.ndarray,
+    assignment: np.ndarray,
+) -> np.ndarray:
+    """``[B, n, 2]``: each pursuer's line-of-sight rate and range rate to its current target over
+    the last step, from the positions now and one step earlier (the same target at both times,
+    so a reassignment gives the new target's rates at once).
+
+    LOS rate: change of the world-frame bearing to the target, wrapped, over w_max (rad per
+    step over rad per step: a pure proportional navigation turns N times it). Range rate: change
+    of the distance over the pursuer's step length v_p dt (-1: closing at the pursuer's speed).
+    """
+    now = gather_targets(e_pos, assignment) - p_pos
+    before = gather_targets(prev_e_pos, assignment) - prev_p_pos
+    bearing = np.arctan2(now[..., 1], now[..., 0]) - np.arctan2(before[..., 1], before[..., 0])
+    los = wrap_angle(bearing) / task.max_turn_per_step
+    rng = (norm2(now) - norm2(before)) / (task.pursuer_speed * task.dt)
+    return np.stack([los, rng], axis=-1)
 
 
 def reward(

@@ -43,6 +43,7 @@ class Allocation(StrEnum):
 
 
 LARGE_TEAM = 6  # n above this uses the Section 5.1 large-team parameters
+RATE_ENTRIES = 2  # observe_rates: line-of-sight rate, range rate (appended last)
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,8 @@ class TaskConfig:
     r_helper: float = 30.0  # Eq. 5
     r_collide: float = -0.1  # Eq. 7
     policy3_samples: int = 500  # random assignments of the "policy3-sample" strategy
+    observe_rates: bool = False  # beyond the paper: 2 more observation entries, the target's
+    #   line-of-sight rate and range rate over the last step (DESIGN.md 6, docs/observation.md)
 
     def __post_init__(self) -> None:
         large = self.n_pursuers > LARGE_TEAM if _is_int(self.n_pursuers) else False
@@ -114,8 +117,9 @@ class TaskConfig:
 
     @property
     def obs_dim(self) -> int:
-        """Length of one pursuer's observation: 8 + 2 (n - 1) (DESIGN.md 6)."""
-        return 8 + 2 * (self.n_pursuers - 1)
+        """Length of one pursuer's observation: 8 + 2 (n - 1) (DESIGN.md 6), plus 2 with
+        ``observe_rates``."""
+        return 8 + 2 * (self.n_pursuers - 1) + (RATE_ENTRIES if self.observe_rates else 0)
 
     @property
     def scene_diameter(self) -> float:

@@ -22,6 +22,19 @@ def test_eval_pursuit_json_has_the_issue_keys(capsys):
     assert total == pytest.approx(1.0)
 
 
+def test_eval_pn_turns_on_the_rates_and_matches_the_python_call(capsys):
+    from mamtp_mj.evaluation import evaluate_2d
+    from mamtp_mj.scripted import proportional_navigation_policy
+    from mamtp_mj.task import TaskConfig
+
+    assert main(["eval", "--policy", "pn", "--episodes", "6", "--seed", "2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    task = TaskConfig(observe_rates=True)
+    expect = evaluate_2d(task, proportional_navigation_policy(task), 6, seed=2)
+    assert out["success_rate"] == expect["success_rate"]
+    assert out["mean_steps_success"] == pytest.approx(expect["mean_steps_success"])
+
+
 def test_eval_is_reproducible_and_prints_a_table(capsys):
     args = ["eval", "--policy", "pursuit", "--episodes", "4", "--seed", "5", "--json"]
     main(args)

@@ -25,3 +25,13 @@ def test_episode_runs_to_an_outcome_and_agents_are_named():
         steps += 1
     assert steps <= 30
     assert info["pursuer_0"]["outcome"] in ("success", "collision", "timeout")
+
+
+def test_parallel_api_test_2d_with_rates_and_their_bounds():
+    task = TaskConfig(max_steps=60, observe_rates=True)
+    env = mamtp_mj.parallel_env(task=task, seed=0)
+    parallel_api_test(env, num_cycles=200)
+    space = env.observation_space("pursuer_0")
+    assert space.shape == (14,)
+    np.testing.assert_allclose(space.high[-2:], [10.0, 2.0], rtol=1e-6)  # pi / w_max, 1 + 1.0
+    np.testing.assert_array_equal(space.high[:12], 2.0)

@@ -162,3 +162,38 @@ def test_evaders_turn_with_feed_forward_and_track_their_path_closer():
             errors.append(np.linalg.norm(gap, axis=1)[alive].mean())
         mean_error[tau] = float(np.mean(errors))
     assert mean_error[0.0] < 0.75 * mean_error[1e3]
+
+
+def test_observed_rates_in_3d_come_from_the_estimate_and_its_velocity():
+    """observe_rates in MuJoCo: the rates are target_rates of the estimated positions now and
+    extrapolated one step back along the estimated velocities; with ideal sensors they follow
+    the 2D model's closely over the first steps of the same episode (the quads lag a little)."""
+    from mamtp_mj.rules import target_rates
+    from mamtp_mj.scripted import proportional_navigation_policy
+
+    task = TaskConfig(observe_rates=True)
+    policy = proportional_navigation_policy(task)
+    env = Pursuit3D(task, sensors="rtk")
+    obs = env.reset(seed=[episode_seed(0, 1)])
+    assert obs.shape == (1, 3, task.obs_dim)
+    np.testing.assert_array_equal(obs[..., -2:], 0.0)
+    for _ in range(5):
+        obs, *_ = env.step(policy(obs))
+        state = env.navigator.state
+        est, vel = state[None, :, :2], state[None, :, 7:9]
+        back = est - task.dt * vel
+        expect = target_rates(task, est[:, :3], est[:, 3:], back[:, :3], back[:, 3:],
+                              env.assignment)
+        np.testing.assert_allclose(obs[..., -2:], expect, rtol=1e-5, atol=1e-5)
+    ideal, two = Pursuit3D(task, sensors="ideal"), Pursuit2D(task, 1, auto_reset=False)
+    o3, o2 = ideal.reset(seed=[episode_seed(0, 1)]), two.reset(seed=[episode_seed(0, 1)])
+    gaps = []
+    for _ in range(20):
+        act = policy(o2)
+        o3, *_ = ideal.step(act)
+        o2, *_ = two.step(act)
+        gaps.append(np.abs(o3[0, :, -2:] - o2[0, :, -2:]))
+    # measured: median gaps 0.01 (LOS rate) and 0.05 (range rate, of 2); the APF's turns at the
+    # start, which the 2D model makes at once and the quads over a few steps, give the largest
+    median = np.median(np.array(gaps), axis=(0, 1))
+    assert median[0] < 0.03 and median[1] < 0.1, median

@@ -32,10 +32,13 @@ def _batch(gen: torch.Generator, b: int, n: int, d: int) -> Batch:
 
 
 # ---- batched networks == a per-agent loop ----
-@pytest.mark.parametrize(("n", "skip"), [(1, None), (3, None), (3, (7, 10.0))])
-def test_batched_update_equals_per_agent_loop(n: int, skip: tuple[int, float] | None) -> None:
+@pytest.mark.parametrize(("n", "skip", "bound"), [
+    (1, None, 0.0), (3, None, 0.0), (3, (7, 10.0), 0.0), (3, (7, 2.0, 9, 5.0), 0.5)])
+def test_batched_update_equals_per_agent_loop(n: int, skip: tuple[float, ...] | None,
+                                              bound: float) -> None:
     d = 8 + 2 * (n - 1)
-    cfg = TrainConfig(hidden=(16, 8), batch_size=64, policy_delay=2, tau=0.1)
+    cfg = TrainConfig(hidden=(16, 8), batch_size=64, policy_delay=2, tau=0.1,
+                      residual_bound=bound, pursuit_prior=bound > 0)
     batched = MATD3(n, d, cfg, seed=4, actor_skip=skip)
     loop = LoopMATD3(batched)
     gen = torch.Generator().manual_seed(0)
@@ -73,6 +76,65 @@ def test_pursuit_prior_starts_near_pure_pursuit() -> None:
     obs[..., 7] = [[0.05, -0.01, 0.5], [0.0, 0.02, -0.3]]  # alpha_iT / pi
     expected = np.tanh(obs[..., 7] * np.pi / task.max_turn_per_step)
     np.testing.assert_allclose(agent.act(obs), expected, rtol=1e-6)
+
+
+def test_pn_prior_actor_starts_as_the_scripted_pn_pursuer() -> None:
+    """pn_prior: an untrained actor (zeroed output layer) is tanh of the PN turn, which is the
+    scripted PN pursuer wherever that one does not saturate; it survives a policy round trip."""
+    from mamtp_mj.scripted import proportional_navigation_policy
+    from training.matd3 import actor_prior_skip
+
+    task = TaskConfig(observe_rates=True)
+    cfg = TrainConfig(hidden=(8,), pn_prior=True)
+    skip = actor_prior_skip(cfg, task)
+    np.testing.assert_allclose(skip, (7, 0.2 * np.pi / task.max_turn_per_step, task.obs_dim - 2, 5.0))
+    agent = MATD3(3, task.obs_dim, cfg, actor_skip=skip)
+    obs = np.zeros((4, 3, task.obs_dim), np.float32)
+    rng = np.random.default_rng(1)
+    obs[..., 7] = rng.uniform(-0.03, 0.03, (4, 3))  # alpha_iT / pi
+    obs[..., -2] = rng.uniform(-0.05, 0.05, (4, 3))  # LOS rate / w_max
+    pn = proportional_navigation_policy(task)(obs)
+    np.testing.assert_allclose(agent.act(obs), np.tanh(pn), rtol=1e-5)
+
+
+def test_pn_prior_needs_the_rates_and_excludes_the_pursuit_prior() -> None:
+    from training.config import TrainConfigError
+
+    with pytest.raises(TrainConfigError, match="observe_rates"):
+        TrainConfig(pn_prior=True).resolved(TaskConfig())
+    with pytest.raises(TrainConfigError, match="choose one prior"):
+        TrainConfig(pn_prior=True, pursuit_prior=True)
+
+
+def test_residual_bound_keeps_the_actor_within_reach_of_its_prior() -> None:
+    """pre-activation = prior + bound * tanh(MLP): whatever the weights, |atanh(a) - prior| <=
+    bound; a bound without a prior is refused."""
+    from training.config import TrainConfigError
+
+    task = TaskConfig(observe_rates=True)
+    cfg = TrainConfig(hidden=(8,), pn_prior=True, residual_bound=0.3)
+    from training.matd3 import actor_prior_skip
+
+    agent = MATD3(3, task.obs_dim, cfg, actor_skip=actor_prior_skip(cfg, task))
+    with torch.no_grad():
+        for w in agent.actor.weights:
+            w.normal_(0.0, 5.0)  # a wild residual
+    obs = np.random.default_rng(2).normal(0.0, 0.03, (50, 3, task.obs_dim)).astype(np.float32)
+    prior = 0.2 * obs[..., 7] * np.pi / task.max_turn_per_step + 5.0 * obs[..., -2]
+    gap = np.arctanh(np.clip(agent.act(obs), -0.999999, 0.999999)) - prior
+    assert np.abs(gap).max() <= 0.3 + 1e-4 and np.abs(gap).max() > 0.2
+    with pytest.raises(TrainConfigError, match="prior"):
+        TrainConfig(residual_bound=0.3)
+
+
+def test_skip_pairs_round_trip_and_refuse_odd_lengths() -> None:
+    from training.networks import flat_skip, skip_pairs
+
+    assert skip_pairs([7, 10.0, 13, 5.0]) == ((7, 10.0), (13, 5.0))
+    assert flat_skip(skip_pairs((7, 10.0))) == [7, 10.0]
+    assert skip_pairs(None) is None and skip_pairs([]) is None
+    with pytest.raises(ValueError, match="pairs"):
+        skip_pairs([7, 10.0, 13])
 
 
 def test_actor_step_moves_only_actors_and_critic_step_only_critics() -> None:
@@ -209,6 +271,9 @@ def test_bad_checkpoints_are_refused(tmp_path: Path, tiny_run: Path) -> None:
     with pytest.raises(ValueError) as exc:
         load_policy(tiny_run / "policy.pt", TaskConfig(n_pursuers=4, n_evaders=4))
     assert "n_pursuers=4" in _one_line(exc)
+    with pytest.raises(ValueError) as exc:  # the same team, with the rate entries
+        load_policy(tiny_run / "policy.pt", TINY_TASK.replace(observe_rates=True))
+    assert "observe_rates=false" in _one_line(exc)
 
 
 def test_unknown_config_keys_are_refused(tmp_path: Path) -> None:
@@ -244,12 +309,14 @@ def test_shipped_config_loads() -> None:
     root = Path(__file__).resolve().parents[1]
     task, cfg = load_config(root / "configs" / "train" / "3v3_dao_matd3.toml")
     assert task.n_pursuers == 3 and cfg.algo == "dao-matd3"
-    # the shipped policy's config: the same with a training-only collision margin
-    shipped_task, shipped = load_config(root / "configs" / "train" / "3v3_dao_matd3_margin.toml")
-    assert shipped_task == task and shipped.collision_margin == 0.2
-    assert shipped.replace(collision_margin=0.0, episodes=cfg.episodes) == cfg
+    margin_task, margin = load_config(root / "configs" / "train" / "3v3_dao_matd3_margin.toml")
+    assert margin_task == task and margin.collision_margin == 0.2
+    # the shipped policy's config: the rate entries and a bounded residual on PN
+    shipped_task, shipped = load_config(root / "configs" / "train" / "3v3_dao_matd3_pn.toml")
+    assert shipped_task == task.replace(observe_rates=True)
+    assert shipped.pn_prior and shipped.residual_bound == 0.25 and shipped.algo == "dao-matd3"
     run_task, run = load_config(root / "training" / "shipped" / "config.toml")
-    assert run_task == task and run == shipped
+    assert run_task == shipped_task and run == shipped
 
 
 def test_update_rate_benchmark_reports_both_variants() -> None:

@@ -18,7 +18,7 @@ from training.config import TrainConfig, load_config
 from training.matd3 import MATD3, LoopMATD3
 from training.replay import Batch
 
-SHIPPED_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train" / "3v3_dao_matd3_margin.toml"
+SHIPPED_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train" / "3v3_dao_matd3_pn.toml"
 SHIPPED_RUN = Path(__file__).resolve().parent / "shipped" / "run.json"
 
 

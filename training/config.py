@@ -56,6 +56,13 @@ class TrainConfig:
     checkpoint_every: int = 1_000  # episodes between checkpoints
     pursuit_prior: bool = False  # actor = tanh(MLP(o) + alpha_iT / w_max): learn a residual
     #   on a smooth pure-pursuit turn (a fixed skip from observation entry 7; off = the paper)
+    pn_prior: bool = False  # actor = tanh(MLP(o) + pn_pursuit_gain * alpha_iT / w_max
+    #   + pn_gain * LOS rate / w_max): a residual on proportional navigation (needs the task's
+    #   observe_rates; a fixed skip, not learned; off = the paper)
+    pn_gain: float = 5.0  # N of the pn_prior: turn per step = N x the LOS change per step
+    pn_pursuit_gain: float = 0.2  # pure-pursuit share of the pn_prior (alpha_iT / w_max)
+    residual_bound: float = 0.0  # with a prior: the MLP's part of the actor's pre-activation is
+    #   residual_bound * tanh(MLP(o)), so the actor stays within reach of its prior (0: unbounded)
     train_speeds: tuple[float, ...] = ()  # relative speeds of the training environments, split
     #   evenly over num_envs (empty: the task's own); evaluation stays on the task
     turn_penalty: float = 0.0  # training-only reward shaping: minus this times the squared
@@ -76,7 +83,10 @@ class TrainConfig:
         _validate(self)
 
     def resolved(self, task: TaskConfig) -> TrainConfig:
-        """A copy with task-dependent defaults filled in (replay size for the team size)."""
+        """A copy with task-dependent defaults filled in (replay size for the team size);
+        refuses a ``pn_prior`` on a task without ``observe_rates`` (one-line error)."""
+        if self.pn_prior and not task.observe_rates:
+            _fail("pn_prior", self.pn_prior, "needs the task's observe_rates = true (the LOS rate)")
         if self.replay_size:
             return self
         size = 200_000 if task.n_pursuers > LARGE_TEAM else 100_000
@@ -157,6 +167,13 @@ def _validate(c: TrainConfig) -> None:
         _fail("train_speeds", c.train_speeds, "a list of relative speeds in (0, 3]")
     if len(c.train_speeds) > c.num_envs:
         _fail("train_speeds", c.train_speeds, f"at most num_envs={c.num_envs} speeds")
+    if c.residual_bound < 0:
+        _fail("residual_bound", c.residual_bound, "must be >= 0 (0: unbounded)")
+    if c.residual_bound > 0 and not (c.pn_prior or c.pursuit_prior):
+        _fail("residual_bound", c.residual_bound, "bounds a residual on a prior: set pn_prior or "
+              "pursuit_prior (or residual_bound = 0)")
+    if c.pn_prior and c.pursuit_prior:
+        _fail("pn_prior", c.pn_prior, "pursuit_prior is on too: choose one prior")
     if c.device != "cpu" and not c.device.startswith("cuda"):
         _fail("device", c.device, "'cpu' or 'cuda' (or 'cuda:N')")
 

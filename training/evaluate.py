@@ -52,14 +52,22 @@ def load_policy(checkpoint_path: str | Path | None, task: TaskConfig) -> Policy:
         n, obs_dim = int(data["n_agents"]), int(data["obs_dim"])
         hidden = [int(h) for h in data["hidden"]]
         leader = int(data["leader"])
-        skip = data.get("actor_skip") or None
-        skip = None if skip is None else (int(skip[0]), float(skip[1]))
-        actor = StackedMLP(n, [obs_dim, *hidden, 1], out_tanh=True, skip=skip)
+        skip = [float(v) for v in data.get("actor_skip") or []]
+        bound = float(data.get("actor_residual_bound", 0.0))
+        actor = StackedMLP(n, [obs_dim, *hidden, 1], out_tanh=True, skip=skip,
+                           residual_bound=bound)
         actor.load_state_dict(data["actor"])
     except (KeyError, TypeError, RuntimeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {str(path)!r} is incomplete or damaged ({exc!s:.80})")\
             from None
     if obs_dim != task.obs_dim:
+        rates = task.replace(observe_rates=not task.observe_rates)
+        if obs_dim == rates.obs_dim:  # the same team, with or without the rate entries
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} was trained with observe_rates="
+                f"{str(rates.observe_rates).lower()} (observation of {obs_dim} values); the task "
+                f"has observe_rates={str(task.observe_rates).lower()}: use the checkpoint's own "
+                "task (leave out --task) or set observe_rates to match")
         raise CheckpointError(
             f"checkpoint {str(path)!r} was trained for {n} pursuers (observation of {obs_dim} "
             f"values); the task has n_pursuers={task.n_pursuers} (observation of {task.obs_dim})"

@@ -27,9 +27,13 @@ per-agent layers: the numerical reference for the tests and the baseline of the 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
 
+from mamtp_mj.scripted import ALPHA_INDEX
+from mamtp_mj.task import RATE_ENTRIES, TaskConfig
 from training.config import TrainConfig
 from training.networks import LoopMLP, StackedMLP
 from training.replay import Batch
@@ -47,6 +51,21 @@ def pursuit_skip(task_obs_alpha_index: int, max_turn_per_step: float) -> tuple[i
     """The actor skip of ``pursuit_prior``: pre-activation += (pi / w_max) * (alpha_iT / pi),
     so that with a zero MLP the actor is tanh(alpha_iT / w_max), a smooth pure pursuit."""
     return task_obs_alpha_index, float(np.pi / max_turn_per_step)
+
+
+def actor_prior_skip(cfg: TrainConfig, task: TaskConfig) -> tuple[float, ...] | None:
+    """The actors' fixed skip (flat index, gain pairs) of the config's prior, or None.
+
+    ``pursuit_prior``: tanh(alpha_iT / w_max). ``pn_prior``: proportional navigation,
+    tanh(pn_pursuit_gain * alpha_iT / w_max + pn_gain * LOS rate / w_max), the LOS rate being
+    the observation's rate entry (``task.observe_rates``)."""
+    if cfg.pn_prior:
+        alpha_index, alpha_gain = pursuit_skip(ALPHA_INDEX, task.max_turn_per_step)
+        los_index = task.obs_dim - RATE_ENTRIES
+        return alpha_index, cfg.pn_pursuit_gain * alpha_gain, los_index, cfg.pn_gain
+    if cfg.pursuit_prior:
+        return pursuit_skip(ALPHA_INDEX, task.max_turn_per_step)
+    return None
 
 
 def pick_leader(returns: np.ndarray, epsilon: int) -> int:
@@ -69,19 +88,24 @@ class MATD3:
         obs_dim: int,
         cfg: TrainConfig,
         seed: int = 0,
-        actor_skip: tuple[int, float] | None = None,
+        actor_skip: Sequence[float] | None = None,
     ) -> None:
         self.n, self.obs_dim, self.cfg = n_agents, obs_dim, cfg
         self.device = torch.device(cfg.device)
         self.gen = torch.Generator().manual_seed(seed)  # init and smoothing noise (CPU stream)
         joint = n_agents * obs_dim + n_agents
         hidden = list(cfg.hidden)
-        self.actor_skip = actor_skip  # fixed pure-pursuit skip of the actors (config prior)
+        self.actor_skip = actor_skip  # fixed skip of the actors (the config's prior), flat pairs
+        bound = cfg.residual_bound
         self.actor = StackedMLP(n_agents, [obs_dim, *hidden, 1], out_tanh=True,
-                                generator=self.gen, skip=actor_skip)
+                                generator=self.gen, skip=actor_skip, residual_bound=bound)
+        if actor_skip:  # with a prior, an untrained actor is exactly the prior (a residual)
+            with torch.no_grad():
+                self.actor.weights[-1].zero_()
+                self.actor.biases[-1].zero_()
         self.critic = StackedMLP(2 * n_agents, [joint, *hidden, 1], generator=self.gen)
         self.actor_target = StackedMLP(n_agents, [obs_dim, *hidden, 1], out_tanh=True,
-                                       skip=actor_skip)
+                                       skip=actor_skip, residual_bound=bound)
         self.critic_target = StackedMLP(2 * n_agents, [joint, *hidden, 1])
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())

@@ -16,6 +16,33 @@ import torch
 from torch import nn
 
 
+def skip_pairs(skip: Sequence[float] | None) -> tuple[tuple[int, float], ...] | None:
+    """A flat skip (index, gain, index, gain, ...) as pairs; None or empty: no skip."""
+    if skip is None or len(skip) == 0:
+        return None
+    if len(skip) % 2:
+        raise ValueError(f"skip={list(skip)!r}: give (index, gain) pairs, flat")
+    return tuple((int(skip[k]), float(skip[k + 1])) for k in range(0, len(skip), 2))
+
+
+def flat_skip(pairs: tuple[tuple[int, float], ...] | None) -> list[float]:
+    """The flat form of :func:`skip_pairs` (what a checkpoint stores)."""
+    return [] if pairs is None else [v for pair in pairs for v in pair]
+
+
+def add_skip(h: torch.Tensor, x: torch.Tensor, pairs: tuple[tuple[int, float], ...] | None,
+             residual_bound: float = 0.0) -> torch.Tensor:
+    """``h + sum of gain * x[..., index]`` over the skip pairs (h unchanged without any);
+    with ``residual_bound`` > 0 the MLP's part is ``residual_bound * tanh(h)``."""
+    if pairs is None:
+        return h
+    if residual_bound > 0:
+        h = residual_bound * torch.tanh(h)
+    for index, gain in pairs:
+        h = h + gain * x[..., index : index + 1]
+    return h
+
+
 class StackedMLP(nn.Module):
     """G MLPs (ReLU hidden layers, linear output, optional tanh) with stacked weights."""
 
@@ -25,14 +52,19 @@ class StackedMLP(nn.Module):
         sizes: Sequence[int],
         out_tanh: bool = False,
         generator: torch.Generator | None = None,
-        skip: tuple[int, float] | None = None,
+        skip: Sequence[float] | None = None,
+        residual_bound: float = 0.0,
     ) -> None:
         super().__init__()
         self.groups = groups
+        # with a skip: > 0 bounds the MLP's part of the pre-activation to +-residual_bound
+        # (bound * tanh(MLP)); 0 leaves it unbounded
+        self.residual_bound = float(residual_bound)
         self.sizes = tuple(int(s) for s in sizes)
         self.out_tanh = out_tanh
-        # fixed (not learned) skip: output pre-activation += gain * x[..., index]
-        self.skip = None if skip is None else (int(skip[0]), float(skip[1]))
+        # fixed (not learned) skip, flat pairs (index, gain, index, gain, ...): output
+        # pre-activation += sum of gain * x[..., index]
+        self.skip = skip_pairs(skip)
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:], strict=True):
@@ -68,8 +100,7 @@ class StackedMLP(nn.Module):
             h = torch.baddbmm(bs[0], x, ws[0])
         for w, b in zip(ws[1:], bs[1:], strict=True):
             h = torch.baddbmm(b, torch.relu(h), w)
-        if self.skip is not None:
-            h = h + self.skip[1] * x[..., self.skip[0] : self.skip[0] + 1]
+        h = add_skip(h, x, self.skip, self.residual_bound)
         return torch.tanh(h) if self.out_tanh else h
 
     @torch.no_grad()
@@ -87,6 +118,7 @@ class LoopMLP(nn.Module):
         self.groups = stacked.groups
         self.out_tanh = stacked.out_tanh
         self.skip = stacked.skip
+        self.residual_bound = stacked.residual_bound
         self.nets = nn.ModuleList()
         for g in range(stacked.groups):
             layers = nn.ModuleList()
@@ -107,8 +139,7 @@ class LoopMLP(nn.Module):
             h = nn.functional.linear(h, w, b)
             if k < len(layers) - 1:
                 h = torch.relu(h)
-        if self.skip is not None:
-            h = h + self.skip[1] * x[..., self.skip[0] : self.skip[0] + 1]
+        h = add_skip(h, x, self.skip, self.residual_bound)
         return torch.tanh(h) if self.out_tanh else h
 
     @torch.no_grad()

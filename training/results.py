@@ -1,8 +1,8 @@
 """The results table: trained runs and the scripted pursuer on the same evaluation episodes.
 
 ``python -m training.results OUT.md RUN_DIR...`` evaluates each run's ``policy.pt`` (and the
-scripted pure-pursuit pursuer) at several relative speeds on the same seeded episodes and
-writes a Markdown table plus ``OUT.json`` with every number.
+scripted pure-pursuit and proportional-navigation pursuers) at several relative speeds on the
+same seeded episodes and writes a Markdown table plus ``OUT.json`` with every number.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from mamtp_mj.evaluation import evaluate_2d
-from mamtp_mj.scripted import pure_pursuit_policy
+from mamtp_mj.scripted import proportional_navigation_policy, pure_pursuit_policy
 from mamtp_mj.task import TaskConfig
 from training.evaluate import checkpoint_info, load_policy
 
@@ -34,6 +34,7 @@ def evaluate_runs(
     entries: list[tuple[str, str | None, Path | None]] = []
     if scripted:
         entries.append(("scripted pure pursuit", "scripted", None))
+        entries.append(("scripted proportional navigation", "scripted-pn", None))
     for run in runs:
         path = Path(run)
         policy_path = path / "policy.pt" if path.is_dir() else path
@@ -42,9 +43,14 @@ def evaluate_runs(
         entries.append((name, info.get("algo"), policy_path))
     for name, algo, path in entries:
         for speed in speeds:
-            base = TaskConfig() if path is None else TaskConfig(**checkpoint_info(path)["task"])
-            task = base.replace(relative_speed=float(speed))
-            policy = pure_pursuit_policy(task) if path is None else load_policy(path, task)
+            if path is None:  # a scripted pursuer on the default task (PN: with the rates)
+                task = TaskConfig(relative_speed=float(speed), observe_rates=algo == "scripted-pn")
+                policy = (proportional_navigation_policy if task.observe_rates
+                          else pure_pursuit_policy)(task)
+            else:
+                task = TaskConfig(**checkpoint_info(path)["task"]).replace(
+                    relative_speed=float(speed))
+                policy = load_policy(path, task)
             res = evaluate_2d(task, policy, episodes, seed=seed, num_envs=100)
             ret = np.array(res["per_pursuer_return"])
             rows.append({

@@ -26,12 +26,12 @@ import torch
 
 from mamtp_mj.evaluation import evaluate_2d
 from mamtp_mj.rules import Outcome
-from mamtp_mj.scripted import ALPHA_INDEX
 from mamtp_mj.task import TaskConfig
 from training.checkpoint import FORMAT, VERSION, load_checked, save_atomic
 from training.config import TrainConfig, config_to_toml, load_config
 from training.evaluate import actor_policy
-from training.matd3 import MATD3, pick_leader, pursuit_skip
+from training.matd3 import MATD3, actor_prior_skip, pick_leader
+from training.networks import flat_skip, skip_pairs
 from training.plots import plot_curves
 from training.replay import ReplayBuffer
 
@@ -68,7 +68,8 @@ def _policy_state(agent: MATD3, cfg: TrainConfig, task: TaskConfig, leader: int 
         "format": FORMAT, "version": VERSION, "kind": "policy",
         "algo": cfg.algo, "n_agents": agent.n, "obs_dim": agent.obs_dim,
         "hidden": list(cfg.hidden), "leader": -1 if leader is None else int(leader),
-        "actor_skip": [] if agent.actor_skip is None else list(agent.actor_skip),
+        "actor_skip": flat_skip(skip_pairs(agent.actor_skip)),
+        "actor_residual_bound": agent.actor.residual_bound,
         "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
         "episode": int(episode), "env_steps": int(env_steps), "seed": int(seed),
         "task": task.to_dict(), "train": cfg.to_dict(),
@@ -206,7 +207,7 @@ def train(
     n, obs_dim = task.n_pursuers, task.obs_dim
 
     torch.set_num_threads(cfg.threads)
-    skip = pursuit_skip(ALPHA_INDEX, task.max_turn_per_step) if cfg.pursuit_prior else None
+    skip = actor_prior_skip(cfg, task)
     agent = MATD3(n, obs_dim, cfg, seed=_seed_int(seed, 1), actor_skip=skip)
     buffer = ReplayBuffer(cfg.replay_size, n, obs_dim, device=cfg.device)
     episode, env_steps, wall_before, leader = 0, 0, 0.0, None
