@@ -101,8 +101,10 @@ def test_evaluate_3d_reports_the_2d_keys_and_3d_errors():
     assert out["timeout_rate"] == 1.0 and 0 <= out["mean_altitude_error"] < 0.05
 
 
-def test_parallel_api_test_3d():
-    env = mamtp_mj.parallel_env(task=TaskConfig(max_steps=8), seed=0, sim="3d", sensors="ideal")
+@pytest.mark.parametrize("rates", [False, True])
+def test_parallel_api_test_3d(rates):
+    task = TaskConfig(max_steps=8, observe_rates=rates)
+    env = mamtp_mj.parallel_env(task=task, seed=0, sim="3d", sensors="rtk" if rates else "ideal")
     parallel_api_test(env, num_cycles=20)
 
 

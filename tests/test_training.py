@@ -65,6 +65,35 @@ def test_batched_update_equals_per_agent_loop(n: int, skip: tuple[float, ...] | 
     np.testing.assert_allclose(led.reshape(-1), ref.detach().numpy(), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_update_matches_cpu_up_to_float_noise() -> None:
+    """--device cuda: the same initial networks (drawn on the CPU stream) and, for the same
+    batches and smoothing noise, the same losses and weights as on the CPU up to float noise;
+    a short CUDA run writes a policy that loads on the CPU."""
+    cfg = TrainConfig(hidden=(16, 8), batch_size=64, policy_delay=2, tau=0.1)
+    cpu = MATD3(3, 12, cfg, seed=4)
+    gpu = MATD3(3, 12, cfg.replace(device="cuda"), seed=4)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(4):
+        batch, noise = _batch(gen, 64, 3, 12), cpu.smoothing_noise(64)
+        gpu.smoothing_noise(64)  # keep the two streams in step
+        a = cpu.update(batch, noise)
+        b = gpu.update(Batch(*(t.cuda() for t in batch)), noise.cuda())
+        for key in a:
+            assert a[key] == pytest.approx(b[key], rel=1e-4, abs=1e-5)
+    for x, y in zip(cpu.actor.parameters(), gpu.actor.parameters(), strict=True):
+        torch.testing.assert_close(x.detach(), y.detach().cpu(), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_run_writes_a_policy_that_loads_on_the_cpu(tmp_path: Path) -> None:
+    summary = train((TINY_TASK, TINY), tmp_path / "run", seed=0, episodes=8, progress=False,
+                    device="cuda")
+    assert summary["device"] == "cuda" and summary["episodes"] >= 8
+    policy = load_policy(tmp_path / "run" / "policy.pt", TINY_TASK)
+    assert policy(np.zeros((2, 3, TINY_TASK.obs_dim), np.float32)).shape == (2, 3)
+
+
 def test_pursuit_prior_starts_near_pure_pursuit() -> None:
     """With the prior, a zeroed MLP is exactly tanh(alpha_iT / w_max)."""
     task = TaskConfig()
