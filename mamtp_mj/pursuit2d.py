@@ -219,8 +219,9 @@ class Pursuit2D:
         self.steps = self.steps + run
         self.captures = self.captures + captured.sum(axis=1)
         self.ep_return = self.ep_return + rew
-        if task.observe_rates:
-            self._prev_p, self._prev_e = seen_p0, seen_e0
+        if task.observe_rates:  # frozen (ended) environments keep their last observation
+            self._prev_p = np.where(run[:, None, None], seen_p0, self._prev_p)
+            self._prev_e = np.where(run[:, None, None], seen_e0, self._prev_e)
             self._fresh = self._fresh & ~run
 
         success = ~self.e_alive.any(axis=1) & run & ~collided & ~crashed

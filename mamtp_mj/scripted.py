@@ -49,6 +49,9 @@ def proportional_navigation_policy(
 
     def policy(obs: np.ndarray) -> np.ndarray:
         o = np.asarray(obs).astype(np.float64)
+        if o.shape[-1] != task.obs_dim:
+            raise ValueError(f"observations of shape {o.shape}; expected [..., {task.obs_dim}] "
+                             "(the task's observation with its rate entries)")
         turn = pursuit_gain * o[..., ALPHA_INDEX] * np.pi / w_max + gain * o[..., los_index]
         return np.clip(turn, -1.0, 1.0)
 

@@ -63,19 +63,33 @@ def test_rates_wrap_across_pi_and_are_zero_when_fresh():
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
 def test_env_rates_are_those_of_the_last_step_for_the_current_target(seed):
-    env = Pursuit2D(RATES, num_envs=2, seed=seed)
+    env = Pursuit2D(RATES.replace(max_steps=10), num_envs=2, seed=seed)  # restarts at 10, 20
     obs = env.reset()
     np.testing.assert_array_equal(obs[..., -2:], 0.0)  # first step of an episode
     rng = np.random.default_rng(seed)
+    restarts = 0
     for _ in range(25):
         p0, e0 = env.p_pos.copy(), env.e_pos.copy()
         obs, _, term, trunc, info = env.step(rng.uniform(-1, 1, (2, 3)))
+        restarts += int((term | trunc).sum())
         expect = target_rates(RATES, env.p_pos, env.e_pos, p0, e0, env.assignment)
         for b in range(2):
             if term[b] or trunc[b]:  # restarted: the new episode's rates are 0
                 np.testing.assert_array_equal(obs[b, :, -2:], 0.0)
             else:  # the target now assigned (after a reassignment too), over the last step
                 np.testing.assert_allclose(obs[b, :, -2:], expect[b], rtol=1e-5, atol=1e-6)
+    assert restarts >= 2
+
+
+def test_an_ended_frozen_environment_keeps_its_last_observation():
+    env = Pursuit2D(RATES.replace(max_steps=4), num_envs=1, seed=3, auto_reset=False)
+    env.reset()
+    for _ in range(4):
+        last, *_ = env.step(np.full((1, 3), 0.4))
+    assert not env.active[0] and np.abs(last[0, :, -2:]).max() > 0
+    for _ in range(2):
+        again, *_ = env.step(np.full((1, 3), -1.0))
+        np.testing.assert_array_equal(again, last)
 
 
 def test_final_obs_of_an_ended_episode_keeps_its_rates():
@@ -99,6 +113,11 @@ def test_proportional_navigation_needs_the_rates_and_beats_pure_pursuit():
     pp = evaluate_2d(TaskConfig(), pure_pursuit_policy(TaskConfig()), 40, seed=3, num_envs=40)
     assert pn["success_rate"] >= pp["success_rate"]
     assert pn["mean_steps_success"] < 0.8 * pp["mean_steps_success"]
+
+
+def test_proportional_navigation_refuses_an_observation_without_the_rates():
+    with pytest.raises(ValueError, match="rate entries"):
+        proportional_navigation_policy(RATES)(np.zeros((1, 3, 12), np.float32))
 
 
 def test_proportional_navigation_by_hand():

@@ -109,7 +109,7 @@ def test_pursuit_prior_starts_near_pure_pursuit() -> None:
 
 def test_pn_prior_actor_starts_as_the_scripted_pn_pursuer() -> None:
     """pn_prior: an untrained actor (zeroed output layer) is tanh of the PN turn, which is the
-    scripted PN pursuer wherever that one does not saturate; it survives a policy round trip."""
+    scripted PN pursuer wherever that one does not saturate."""
     from mamtp_mj.scripted import proportional_navigation_policy
     from training.matd3 import actor_prior_skip
 
@@ -303,6 +303,41 @@ def test_bad_checkpoints_are_refused(tmp_path: Path, tiny_run: Path) -> None:
     with pytest.raises(ValueError) as exc:  # the same team, with the rate entries
         load_policy(tiny_run / "policy.pt", TINY_TASK.replace(observe_rates=True))
     assert "observe_rates=false" in _one_line(exc)
+    # the shipped policy (3 pursuers with the rates: 14 values) on 4 pursuers with the rates
+    # (16) or without them (14, the same length): refused either way, never misread
+    for rates in (True, False):
+        with pytest.raises(ValueError) as exc:
+            load_policy(None, TaskConfig(n_pursuers=4, n_evaders=4, observe_rates=rates))
+        assert ("n_pursuers=4" if rates else "observe_rates=false") in _one_line(exc)
+
+
+def test_a_policy_file_from_before_the_rates_and_the_bound_still_loads(
+        tmp_path: Path, tiny_run: Path) -> None:
+    """Older files have no actor_residual_bound and no observe_rates in their task."""
+    data = torch.load(tiny_run / "policy.pt", weights_only=True)
+    assert data["actor_skip"] == [7, 10.0]  # the pursuit prior's skip, one flat pair
+    old = {k: v for k, v in data.items() if k != "actor_residual_bound"}
+    old["task"] = {k: v for k, v in data["task"].items() if k != "observe_rates"}
+    save_atomic(old, tmp_path / "old.pt")
+    obs = np.random.default_rng(3).normal(size=(4, 3, TINY_TASK.obs_dim)).astype(np.float32)
+    np.testing.assert_array_equal(load_policy(tmp_path / "old.pt", TINY_TASK)(obs),
+                                  load_policy(tiny_run / "policy.pt", TINY_TASK)(obs))
+    with pytest.raises(ValueError, match="observe_rates=false"):
+        load_policy(tmp_path / "old.pt", TINY_TASK.replace(observe_rates=True))
+
+
+def test_bad_prior_settings_are_refused() -> None:
+    from training.config import TrainConfigError
+    from training.networks import StackedMLP
+
+    for bad in ({"pn_prior": "false"}, {"pn_prior": True, "pn_gain": -1.0},
+                {"pn_gain": 3.0}, {"pursuit_prior": 1}):
+        with pytest.raises(TrainConfigError):
+            train_from_dict(bad)
+    with pytest.raises(ValueError, match="input entry"):
+        StackedMLP(1, [12, 4, 1], skip=(12, 5.0))
+    with pytest.raises(ValueError, match="residual_bound"):
+        StackedMLP(1, [12, 4, 1], skip=(7, 5.0), residual_bound=float("nan"))
 
 
 def test_unknown_config_keys_are_refused(tmp_path: Path) -> None:

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 
 from training.config import TrainConfig, load_config
-from training.matd3 import MATD3, LoopMATD3
+from training.matd3 import MATD3, LoopMATD3, actor_prior_skip
 from training.replay import Batch
 
 SHIPPED_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train" / "3v3_dao_matd3_pn.toml"
@@ -30,11 +30,13 @@ def _random_batch(gen: torch.Generator, b: int, n: int, d: int, device: str) -> 
 
 
 def updates_per_second(
-    cfg: TrainConfig, n: int, obs_dim: int, seconds: float = 2.0, rounds: int = 4
+    cfg: TrainConfig, n: int, obs_dim: int, seconds: float = 2.0, rounds: int = 4,
+    actor_skip: tuple[float, ...] | None = None,
 ) -> dict[str, float]:
     """Gradient updates/s of the batched update and of the per-agent loop, interleaved in
-    ``rounds`` slices so that both see the same machine load."""
-    agent = MATD3(n, obs_dim, cfg, seed=0)
+    ``rounds`` slices so that both see the same machine load (``actor_skip``: the config's
+    prior, as ``training.matd3.actor_prior_skip`` gives it)."""
+    agent = MATD3(n, obs_dim, cfg, seed=0, actor_skip=actor_skip)
     loop = LoopMATD3(agent)
     gen = torch.Generator().manual_seed(0)
     batches = [_random_batch(gen, cfg.batch_size, n, obs_dim, cfg.device) for _ in range(8)]
@@ -65,11 +67,12 @@ def bench_train(episodes: int = 200, quick: bool = False) -> dict[str, Any]:
                            "hidden": list(cfg.hidden), "num_envs": cfg.num_envs,
                            "updates_per_step": cfg.updates_per_step}
     torch.set_num_threads(cfg.threads)
-    out.update(updates_per_second(cfg, n, d, seconds=1.0 if quick else 3.0))
+    skip = actor_prior_skip(cfg, task)
+    out.update(updates_per_second(cfg, n, d, seconds=1.0 if quick else 3.0, actor_skip=skip))
     for threads in (1, 2):
         torch.set_num_threads(threads)
         for batch in ((256,) if quick else (256, 1024)):
-            rate = updates_per_second(cfg.replace(batch_size=batch), n, d,
+            rate = updates_per_second(cfg.replace(batch_size=batch), n, d, actor_skip=skip,
                                       seconds=0.5 if quick else 1.5, rounds=1)
             out[f"updates_per_s_threads{threads}_batch{batch}"] = rate["updates_per_s_batched"]
     torch.set_num_threads(threads_before)

@@ -55,7 +55,8 @@ class TrainConfig:
     eval_seed: int = 1_000_003  # seed of the evaluation episodes (separate from training)
     checkpoint_every: int = 1_000  # episodes between checkpoints
     pursuit_prior: bool = False  # actor = tanh(MLP(o) + alpha_iT / w_max): learn a residual
-    #   on a smooth pure-pursuit turn (a fixed skip from observation entry 7; off = the paper)
+    #   on a smooth pure-pursuit turn (a fixed skip from observation entry 7; with any prior
+    #   the MLP's output layer starts at zero; off = the paper)
     pn_prior: bool = False  # actor = tanh(MLP(o) + pn_pursuit_gain * alpha_iT / w_max
     #   + pn_gain * LOS rate / w_max): a residual on proportional navigation (needs the task's
     #   observe_rates; a fixed skip, not learned; off = the paper)
@@ -106,6 +107,7 @@ class TrainConfig:
 
 TRAIN_FIELDS = tuple(f.name for f in fields(TrainConfig))
 _TYPES = {f.name: str(f.type) for f in fields(TrainConfig)}
+_DEFAULTS = {f.name: f.default for f in fields(TrainConfig)}
 
 
 def _fail(name: str, value: Any, allowed: str) -> None:
@@ -124,6 +126,8 @@ def _validate(c: TrainConfig) -> None:
                 _fail(name, value, "must be finite")
         if kind == "str" and not isinstance(value, str):
             _fail(name, value, "must be a string")
+        if kind == "bool" and not isinstance(value, bool):
+            _fail(name, value, "must be true or false")
     if c.algo not in ALGOS:
         _fail("algo", c.algo, f"one of {list(ALGOS)}")
     if not isinstance(c.hidden, tuple) or not c.hidden or any(
@@ -172,6 +176,12 @@ def _validate(c: TrainConfig) -> None:
     if c.residual_bound > 0 and not (c.pn_prior or c.pursuit_prior):
         _fail("residual_bound", c.residual_bound, "bounds a residual on a prior: set pn_prior or "
               "pursuit_prior (or residual_bound = 0)")
+    for name in ("pn_gain", "pn_pursuit_gain"):
+        if getattr(c, name) < 0:
+            _fail(name, getattr(c, name), "must be >= 0")
+        if not c.pn_prior and getattr(c, name) != _DEFAULTS[name]:
+            _fail(name, getattr(c, name), "is a gain of the pn_prior: set pn_prior = true "
+                  f"(or leave it at {_DEFAULTS[name]})")
     if c.pn_prior and c.pursuit_prior:
         _fail("pn_prior", c.pn_prior, "pursuit_prior is on too: choose one prior")
     if c.device != "cpu" and not c.device.startswith("cuda"):

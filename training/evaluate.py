@@ -57,19 +57,22 @@ def load_policy(checkpoint_path: str | Path | None, task: TaskConfig) -> Policy:
         actor = StackedMLP(n, [obs_dim, *hidden, 1], out_tanh=True, skip=skip,
                            residual_bound=bound)
         actor.load_state_dict(data["actor"])
+        # the checkpoint's own task decides what fits: two setups can share an observation
+        # length (3 pursuers with the rate entries and 4 without both observe 14 values)
+        trained = data.get("task") if isinstance(data.get("task"), dict) else {}
+        rates = bool(trained.get("observe_rates", False))  # files older than the option: none
+        team = int(trained.get("n_pursuers", n if leader < 0 else task.n_pursuers))
     except (KeyError, TypeError, RuntimeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {str(path)!r} is incomplete or damaged ({exc!s:.80})")\
             from None
-    if obs_dim != task.obs_dim:
-        rates = task.replace(observe_rates=not task.observe_rates)
-        if obs_dim == rates.obs_dim:  # the same team, with or without the rate entries
-            raise CheckpointError(
-                f"checkpoint {str(path)!r} was trained with observe_rates="
-                f"{str(rates.observe_rates).lower()} (observation of {obs_dim} values); the task "
-                f"has observe_rates={str(task.observe_rates).lower()}: use the checkpoint's own "
-                "task (leave out --task) or set observe_rates to match")
+    if rates != task.observe_rates:
         raise CheckpointError(
-            f"checkpoint {str(path)!r} was trained for {n} pursuers (observation of {obs_dim} "
+            f"checkpoint {str(path)!r} was trained with observe_rates={str(rates).lower()}; the "
+            f"task has observe_rates={str(task.observe_rates).lower()}: use the checkpoint's own "
+            "task (leave out --task) or set observe_rates to match")
+    if obs_dim != task.obs_dim or team != task.n_pursuers:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was trained for {team} pursuers (observation of {obs_dim} "
             f"values); the task has n_pursuers={task.n_pursuers} (observation of {task.obs_dim})"
         )
     if leader < 0 and n != task.n_pursuers:

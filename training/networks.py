@@ -65,6 +65,12 @@ class StackedMLP(nn.Module):
         # fixed (not learned) skip, flat pairs (index, gain, index, gain, ...): output
         # pre-activation += sum of gain * x[..., index]
         self.skip = skip_pairs(skip)
+        for index, gain in self.skip or ():
+            if not (0 <= index < self.sizes[0] and math.isfinite(gain)):
+                raise ValueError(f"skip ({index}, {gain}): the index must be an input entry "
+                                 f"(0 to {self.sizes[0] - 1}) and the gain finite")
+        if not (math.isfinite(residual_bound) and residual_bound >= 0):
+            raise ValueError(f"residual_bound={residual_bound!r}: must be finite and >= 0")
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:], strict=True):
