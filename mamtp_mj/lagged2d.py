@@ -44,13 +44,11 @@ class LaggedPursuit2D(Pursuit2D):
         self._gain = 1.0 if velocity_lag == 0 else 1.0 - math.exp(-task.dt / velocity_lag)
         self.p_vel = np.zeros((self.num_envs, self.n, 2))  # m/s, the pursuers' present velocity
         self.e_vel = np.zeros((self.num_envs, self.m, 2))  # m/s, the evaders'
-        self._fresh = np.ones(self.num_envs, dtype=bool)  # the next step is an episode's first
 
     def _reset_envs(self, idx: np.ndarray, allocate: bool = True) -> None:
         super()._reset_envs(idx, allocate)
-        self.p_vel[idx] = 0.0  # the first step flies the command at once (see _fresh)
+        self.p_vel[idx] = 0.0  # an episode's first step (Pursuit2D._fresh) flies the command at once
         self.e_vel[idx] = 0.0
-        self._fresh[idx] = True
 
     def _advance(self, act: np.ndarray, target0: np.ndarray):
         task = self.task
@@ -60,7 +58,6 @@ class LaggedPursuit2D(Pursuit2D):
                                  repulse_pos=self.p_pos + self.apf_lead * self.p_vel)
         e_cmd = (evader_step(self.e_pos, self.e_alive, self.p_pos, self.eta, task) - self.e_pos) / task.dt
         gain = np.where(self._fresh, 1.0, self._gain)[:, None, None]
-        self._fresh[:] = False
         p1 = clamp_to_arena(self.p_pos + (self.p_vel + gain * (v_cmd - self.p_vel)) * task.dt, task)
         e_vel = self.e_vel + gain * (e_cmd - self.e_vel)
         e1 = np.where(self.e_alive[..., None], clamp_to_arena(self.e_pos + e_vel * task.dt, task),

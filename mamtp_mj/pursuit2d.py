@@ -97,7 +97,8 @@ class Pursuit2D:
         self.ep_return = np.zeros((b, n))
         self.active = np.ones(b, dtype=bool)
         # perceived positions one policy step earlier, for the observation's rates
-        # (task.observe_rates); ``_fresh``: no earlier step in this episode yet
+        # (task.observe_rates); ``_fresh``: no earlier step in this episode yet (the next step
+        # is its first)
         self._prev_p = np.zeros((b, n, 2))
         self._prev_e = np.zeros((b, m, 2))
         self._fresh = np.ones(b, dtype=bool)
@@ -153,12 +154,16 @@ class Pursuit2D:
             ]) if len(idx) else np.zeros((0, self.n), dtype=np.int64)
         return allocate(strategy, *args)
 
-    def observe(self) -> np.ndarray:
-        """Current observations ``[B, n, obs_dim]`` float32."""
+    def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
+        """Current observations ``[B, n, obs_dim]`` float32 (of the environments ``idx`` only,
+        when given)."""
         p_xy, e_xy = self._perceived_xy()
         p_before, e_before = self._perceived_xy_before()
-        return observe(self.task, p_xy, self.p_head, self.p_turn, e_xy, self.assignment,
-                       p_before, e_before, self._fresh)
+        parts = (p_xy, self.p_head, self.p_turn, e_xy, self.assignment, p_before, e_before,
+                 self._fresh)
+        if idx is not None:
+            parts = tuple(a[idx] for a in parts)
+        return observe(self.task, *parts)
 
     # ---- one policy step ----
     def _advance(
@@ -222,7 +227,7 @@ class Pursuit2D:
         if task.observe_rates:  # frozen (ended) environments keep their last observation
             self._prev_p = np.where(run[:, None, None], seen_p0, self._prev_p)
             self._prev_e = np.where(run[:, None, None], seen_e0, self._prev_e)
-            self._fresh = self._fresh & ~run
+        self._fresh = self._fresh & ~run
 
         success = ~self.e_alive.any(axis=1) & run & ~collided & ~crashed
         terminated = success | collided | crashed
@@ -245,11 +250,7 @@ class Pursuit2D:
         ended = np.flatnonzero(done)
         restart = ended if self.auto_reset else ended[:0]
         if restart.size:  # the last observation of each ended episode, before its reset
-            p_xy, e_xy = self._perceived_xy()
-            p_before, e_before = self._perceived_xy_before()
-            last = observe(task, p_xy[restart], self.p_head[restart], self.p_turn[restart],
-                           e_xy[restart], self.assignment[restart], p_before[restart],
-                           e_before[restart], self._fresh[restart])
+            last = self.observe(restart)
             self._reset_envs(restart, allocate=False)
         elif ended.size:
             self.active = self.active & ~done
