@@ -100,6 +100,10 @@ class TrainConfig:
     #   as a quadrotor does; evaluation keeps the task's model (docs/pursuit3d.md)
     apf_lead: float = 0.0  # training-only, s: pursuers repel each other from their positions
     #   predicted this far ahead, as in Pursuit3D (SimConfig.apf_lead)
+    reward_scale: float = 1.0  # learner-only: the critics learn on the task's reward times this
+    #   (returns, DAO's leader pick and every metric keep the task's reward; 1 = the paper)
+    critic_grad_clip: float = 0.0  # learner-only: each critic network's gradient is scaled to an
+    #   L2 norm of at most this before its Adam step (0: no clipping, the paper)
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 
@@ -153,6 +157,8 @@ def _validate(c: TrainConfig) -> None:
     check(c, ("target_noise", "target_noise_clip", "expl_noise", "expl_noise_final",
               "updates_per_step"), lambda v: v >= 0, "must be >= 0")
     check(c, "residual_bound", lambda v: v >= 0, "must be >= 0 (0: unbounded)")
+    check(c, "reward_scale", lambda v: v > 0, "must be positive (1: the task's reward)")
+    check(c, "critic_grad_clip", lambda v: v >= 0, "must be >= 0 (0: no clipping)")
     if c.residual_bound > 0 and not c.pn_prior:
         _fail("residual_bound", c.residual_bound, "bounds a residual on the prior: set pn_prior "
               "(or residual_bound = 0)")

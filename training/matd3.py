@@ -178,6 +178,8 @@ class MATD3:
         critic_loss = ((q - torch.cat([y, y])) ** 2).mean(dim=1).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
+        if c.critic_grad_clip:
+            self.critic.clip_grad_norm_per_group_(c.critic_grad_clip)
         self.critic_opt.step()
         self.updates += 1
         out = {"critic_loss": critic_loss.item()}
@@ -428,6 +430,8 @@ class StackedMATD3:
         critic_loss = ((q - torch.cat([y, y])) ** 2).mean(dim=1).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
+        if c.critic_grad_clip:
+            self.critic.clip_grad_norm_per_group_(c.critic_grad_clip)
         self.critic_opt.step()
         self.updates += 1
         if self.updates % c.policy_delay == 0:

@@ -106,9 +106,21 @@ class StackedMLP(nn.Module):
                 raise ValueError(f"input has {x.shape[0]} groups, the networks {g}")
             h = torch.baddbmm(bs[0], x, ws[0])
         for w, b in zip(ws[1:], bs[1:], strict=True):
-            h = torch.baddbmm(b, torch.relu(h), w)
+            h = torch.baddbmm(b, torch.relu_(h), w)
         h = add_skip(h, x, self.skip, self.residual_bound)
         return torch.tanh(h) if self.out_tanh else h
+
+    @torch.no_grad()
+    def clip_grad_norm_per_group_(self, max_norm: float) -> None:
+        """Scale each network's gradient (all its layers) to an L2 norm of at most
+        ``max_norm``; the G networks are clipped independently."""
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if not grads:
+            return
+        sq = torch.stack([g.pow(2).flatten(1).sum(1) for g in grads]).sum(0)  # [G]
+        scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
+        for g in grads:
+            g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
 
     @torch.no_grad()
     def soft_update_from(self, online: StackedMLP, tau: float) -> None:

@@ -244,6 +244,8 @@ def record_step(run: Run, obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray
     st, cfg, n = run.state, run.cfg, run.task.n_pursuers
     if cfg.turn_penalty:
         rew = shaped_reward(rew, act, obs, cfg.turn_penalty)
+    if cfg.reward_scale != 1.0:  # what the critics learn on; the episode returns stay the task's
+        rew = rew * cfg.reward_scale
     store_transitions(st.buffer, obs, act, rew, terminated, info)
     st.env_steps += cfg.num_envs
     for b in np.flatnonzero(terminated | truncated):

@@ -57,15 +57,18 @@ def _assert_same_run(alone: Path, side: Path) -> None:
     assert ja == jb
 
 
-def _assert_equal_tree(a: Any, b: Any, where: str) -> None:
+def _assert_equal_tree(a: Any, b: Any, where: str, exact: bool = True) -> None:
+    """Equal trees; tensors bit for bit (``exact``) or to float32 rounding."""
     if isinstance(a, dict):
         assert a.keys() == b.keys(), where
         for key in a:
-            _assert_equal_tree(a[key], b[key], f"{where}.{key}")
+            _assert_equal_tree(a[key], b[key], f"{where}.{key}", exact)
     elif isinstance(a, (list, tuple)):
         assert len(a) == len(b), where
         for x, y in zip(a, b, strict=True):
-            _assert_equal_tree(x, y, where)
+            _assert_equal_tree(x, y, where, exact)
+    elif isinstance(a, torch.Tensor) and not exact and a.is_floating_point():
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=where)
     elif isinstance(a, torch.Tensor):
         assert torch.equal(a, b), f"{where}: max difference {(a.double() - b.double()).abs().max()}"
     else:
@@ -79,11 +82,13 @@ def _batch(gen: torch.Generator, b: int, n: int, d: int) -> Batch:
 
 
 # ---- the stacked learner ----
-@pytest.mark.parametrize(("skip", "bound"), [(None, 0.0), ((7, 2.0, 9, 5.0), 0.25)])
-def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: float) -> None:
+@pytest.mark.parametrize(("skip", "bound", "clip"),
+                         [(None, 0.0, 0.0), ((7, 2.0, 9, 5.0), 0.25, 0.0), (None, 0.0, 0.5)])
+def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: float,
+                                                              clip: float) -> None:
     n, d, k = 3, 12, 3
     cfg = TrainConfig(hidden=(32, 16), batch_size=64, policy_delay=2, tau=0.1,
-                      residual_bound=bound, pn_prior=bound > 0)
+                      residual_bound=bound, pn_prior=bound > 0, critic_grad_clip=clip)
     alone = [MATD3(n, d, cfg, seed=s, actor_skip=skip) for s in range(k)]
     gen = torch.Generator().manual_seed(0)
     for agent in alone:  # stacked with Adam moments already there
@@ -96,12 +101,16 @@ def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: 
             agent.update(batch)
         stack.update(batches)
     for j in range(k):
-        _assert_equal_tree(alone[j].state_dict(), stack.sync(j).state_dict(), f"learner {j}")
+        # bit for bit, but with clipping: the per-network norms are sums whose rounding
+        # depends on the tensor shapes (float tolerance)
+        _assert_equal_tree(alone[j].state_dict(), stack.sync(j).state_dict(), f"learner {j}",
+                           exact=not clip)
     obs = np.random.default_rng(0).normal(size=(k, 16, n, d)).astype(np.float32)
     leaders = [None, 2, 0]
     means = stack.act_mean(torch.as_tensor(obs), list(range(k)), leaders)
     for j in range(k):
-        assert np.array_equal(alone[j].act(obs[j], leader=leaders[j]), means[j].numpy())
+        mine, theirs = alone[j].act(obs[j], leader=leaders[j]), means[j].numpy()
+        assert np.array_equal(mine, theirs) or (clip and np.allclose(mine, theirs, atol=1e-6))
 
 
 # ---- whole runs ----

@@ -1,0 +1,126 @@
+"""Does a learner keep what it learns? K seeds of one training config, side by side, then
+their final and best policies on one set of evaluation episodes (docs/training.md,
+"Learning that holds").
+
+    python -m mamtp.studies.learner configs/train/3v3_matd3.toml --out runs/learner/base \
+        --seeds 10,11,12 [--set train.FIELD=VALUE]... [--set task.FIELD=VALUE]... \
+        [--episodes N] [--eval-episodes 500] [--eval-seed 7]
+
+Writes ``OUT/seed<k>/`` (the run folders) and ``OUT/summary.json``: per seed the best and the
+final evaluation during training (the trainer's own, ``train.eval_seed``), the final and the
+best policy on ``--eval-episodes`` episodes of ``--eval-seed`` (another seed), and over the
+seeds: the gap best - final, and the spread of the learning curves over the last half of
+training (the std over seeds at each evaluation, averaged; and the largest).
+A rerun with the same ``--out`` resumes unfinished runs and re-evaluates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mamtp_mj.evaluation.episodes import evaluate_2d
+from mamtp_mj.files import check_output_dir, write_text_atomic
+from mamtp_mj.task import parse_overrides, parse_value, task_from_dict
+from training.config import load_config, train_from_dict
+from training.evaluate import load_policy
+
+EVAL_SEED = 7  # the study's evaluation episodes: neither a training nor train.eval_seed
+
+
+def configured(path: str, sets: list[str], episodes: int | None) -> tuple[Any, Any]:
+    """(task, train config) of ``path`` with ``task.X=V`` / ``train.X=V`` overrides."""
+    task, cfg = load_config(path)
+    tsets = [s.split(".", 1)[1] for s in sets if s.startswith("task.")]
+    rsets = [s.split(".", 1)[1] for s in sets if s.startswith("train.")]
+    bad = [s for s in sets if not s.startswith(("task.", "train."))]
+    if bad:
+        raise SystemExit(f"--set {bad[0]!r}: write task.FIELD=VALUE or train.FIELD=VALUE")
+    task = task_from_dict({**task.to_dict(), **parse_overrides(tsets)})
+    changes = {k: parse_value(v) for k, v in (s.split("=", 1) for s in rsets)}
+    if episodes is not None:
+        changes["episodes"] = episodes
+    cfg = train_from_dict({**cfg.to_dict(), **changes}).resolved(task)
+    return task, cfg
+
+
+def curves(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(episodes, evaluation success rates) of a run's ``metrics.csv``."""
+    with open(run_dir / "metrics.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    return (np.array([int(r["episode"]) for r in rows]),
+            np.array([float(r["success_rate"]) for r in rows]))
+
+
+def band(dirs: list[Path]) -> dict[str, float]:
+    """Spread of the seeds' evaluation success over the last half of training."""
+    eps, succ = zip(*(curves(d) for d in dirs), strict=True)
+    n = min(len(e) for e in eps)
+    s = np.stack([x[:n] for x in succ])
+    late = eps[0][:n] >= eps[0][n - 1] / 2
+    std = s[:, late].std(axis=0)
+    within = s[:, late].std(axis=1)
+    return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max()),
+            "within_run_std_mean": float(within.mean()), "late_evals": int(late.sum())}
+
+
+def evaluate_policy(path: Path, task: Any, episodes: int, seed: int) -> dict[str, Any]:
+    res = evaluate_2d(task, load_policy(path, task), episodes, seed=seed)
+    return {"success_rate": res["success_rate"], "mean_steps_success": res["mean_steps_success"],
+            "collision_rate": res["collision_rate"]}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("config")
+    p.add_argument("--out", required=True)
+    p.add_argument("--seeds", default="10,11,12")
+    p.add_argument("--set", dest="sets", action="append", default=[])
+    p.add_argument("--episodes", type=int, default=None)
+    p.add_argument("--eval-episodes", type=int, default=500)
+    p.add_argument("--eval-seed", type=int, default=EVAL_SEED)
+    args = p.parse_args(argv)
+    import torch
+
+    from training.side_by_side import train_side_by_side
+
+    torch.set_num_threads(1)
+    out = check_output_dir(args.out)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    task, cfg = configured(args.config, args.sets, args.episodes)
+    dirs = [Path(out) / f"seed{s}" for s in seeds]
+    if all((d / "run.json").is_file() for d in dirs):
+        runs = [json.loads((d / "run.json").read_text()) for d in dirs]
+    elif all((d / "checkpoint.pt").is_file() for d in dirs):
+        runs = train_side_by_side(None, dirs, resume=True, progress=True)
+    else:
+        runs = train_side_by_side((task, cfg), dirs, seeds, progress=True)
+    per_seed = []
+    for s, d, run in zip(seeds, dirs, runs, strict=True):
+        final = evaluate_policy(d / "policy.pt", task, args.eval_episodes, args.eval_seed)
+        best = evaluate_policy(d / "policy_best.pt", task, args.eval_episodes, args.eval_seed)
+        per_seed.append({"seed": s, "wall_s": run["wall_s"], "train_best_eval": run["best_eval"],
+                         "train_final_eval": run["final_eval"], "final": final, "best": best,
+                         "gap_best_minus_final": best["success_rate"] - final["success_rate"]})
+        print(f"seed {s}: final {final['success_rate']:.3f} / {final['mean_steps_success']}, "
+              f"best {best['success_rate']:.3f} / {best['mean_steps_success']}")
+    fin = np.array([r["final"]["success_rate"] for r in per_seed])
+    summary = {"config": args.config, "sets": args.sets, "seeds": seeds,
+               "episodes": cfg.episodes, "eval_episodes": args.eval_episodes,
+               "eval_seed": args.eval_seed, "per_seed": per_seed,
+               "final_success_mean": float(fin.mean()), "final_success_std": float(fin.std()),
+               "final_steps_mean": float(np.mean([r["final"]["mean_steps_success"] or np.nan
+                                                  for r in per_seed])),
+               "max_gap": float(max(r["gap_best_minus_final"] for r in per_seed)),
+               **band(dirs)}
+    write_text_atomic(Path(out) / "summary.json", json.dumps(summary, indent=2, default=float))
+    print(json.dumps({k: v for k, v in summary.items() if k != "per_seed"}, default=float))
+
+
+if __name__ == "__main__":
+    main()
