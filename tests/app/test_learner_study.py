@@ -1,0 +1,76 @@
+"""The learner study (``python -m mamtp.studies.learner``): the seeds' band by hand, and a
+tiny study end to end (runs, summary keys, a rerun that trains nothing again)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from mamtp.studies import learner
+
+HEADER = "episode,success_rate\n"
+
+
+def _metrics(path: Path, rows: list[tuple[int, float]]) -> Path:
+    path.mkdir(parents=True)
+    (path / "metrics.csv").write_text(HEADER + "".join(f"{e},{s}\n" for e, s in rows))
+    return path
+
+
+def test_band_is_the_std_over_seeds_of_the_last_half(tmp_path: Path) -> None:
+    eps = [250, 500, 750, 1000]
+    a = _metrics(tmp_path / "a", list(zip(eps, [0.5, 1.0, 0.8, 0.9], strict=True)))
+    b = _metrics(tmp_path / "b", list(zip(eps, [0.5, 0.6, 0.8, 0.7], strict=True)))
+    out = learner.band([a, b])
+    # last half: episodes >= 500; std over 2 seeds = |a - b| / 2 = 0.2, 0, 0.1
+    assert out["late_evals"] == 3
+    assert math.isclose(out["band_std_mean"], 0.1) and math.isclose(out["band_std_max"], 0.2)
+    assert math.isclose(out["within_run_std_mean"], math.sqrt(0.02 / 3))
+
+
+TOML = """[task]
+n_pursuers = 2
+n_evaders = 2
+max_steps = 20
+[train]
+algo = "matd3"
+episodes = 8
+batch_size = 32
+replay_size = 300
+hidden = [8]
+num_envs = 4
+warmup_steps = 64
+updates_per_step = 0.25
+eval_every = 4
+eval_episodes = 2
+checkpoint_every = 4
+"""
+
+
+@pytest.mark.slow
+def test_a_tiny_study_end_to_end_and_rerun(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TOML)
+    out = tmp_path / "study"
+    argv = [str(cfg), "--out", str(out), "--seeds", "3,4", "--eval-episodes", "6",
+            "--set", "train.reward_scale=0.01"]
+    learner.main(argv)
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["seed"] for r in summary["per_seed"]] == [3, 4]
+    assert summary["sets"] == ["train.reward_scale=0.01"] and summary["eval_episodes"] == 6
+    for key in ("final_success_mean", "max_gap", "band_std_mean", "band_std_max"):
+        assert key in summary
+    assert "reward_scale = 0.01" in (out / "seed3" / "config.toml").read_text()
+    stamp = (out / "seed3" / "policy.pt").stat().st_mtime_ns
+    learner.main(argv)  # finished: evaluates again, trains nothing
+    assert (out / "seed3" / "policy.pt").stat().st_mtime_ns == stamp
+
+
+def test_a_set_without_its_table_is_refused(tmp_path: Path) -> None:
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TOML)
+    with pytest.raises(SystemExit, match="task.FIELD=VALUE or train.FIELD=VALUE"):
+        learner.configured(str(cfg), ["reward_scale=0.01"], None)
