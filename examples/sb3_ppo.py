@@ -6,7 +6,8 @@ becomes a vector environment with one entry per pursuer (``supersuit.pettingzoo_
 trains one policy on every pursuer's experience. The trained policy is then evaluated with the
 project's own evaluation (``mamtp_mj.evaluation.episodes.evaluate_2d``) and its JSON summary printed.
 
-Two details of the SuperSuit / SB3 bridge are handled by ``SharedPursuerVecEnv``:
+Two details of the SuperSuit / SB3 bridge are handled by ``SharedPursuerVecEnv``
+(``mamtp/sweep/ppo.py``, shared with the PPO learner of ``mamtp sweep`` and ``mamtp experiment``):
 
 * SuperSuit's SB3 adapter folds terminations and truncations into one ``done`` and does not set
   ``info["TimeLimit.truncated"]``, the key PPO reads to bootstrap a timeout from
@@ -29,7 +30,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from mamtp.sweep.ppo import make_vec_env, shared_policy
 
 
 def make_task(relative_speed: float = 1.0, task_file: str | None = None):
@@ -37,65 +38,6 @@ def make_task(relative_speed: float = 1.0, task_file: str | None = None):
     from mamtp_mj.task import load_task
 
     return load_task(task_file, [f"relative_speed={relative_speed}", "observe_rates=false"])
-
-
-def make_vec_env(task, envs: int):
-    """``envs`` copies of the PettingZoo environment as one SB3 vector environment of
-    ``envs * n_pursuers`` entries (one per pursuer)."""
-    import supersuit as ss
-    from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
-
-    import mamtp_mj
-
-    class SharedPursuerVecEnv(SB3VecEnvWrapper):
-        """SuperSuit's SB3 adapter with timeouts reported as truncations and a working ``seed``."""
-
-        def __init__(self, venv) -> None:
-            super().__init__(venv)
-            self._next_seed: int | None = None
-
-        def seed(self, seed: int | None = None) -> list[int | None]:
-            self._next_seed = seed
-            return [None if seed is None else seed + k for k in range(self.num_envs)]
-
-        def reset(self, seed: int | None = None, options: dict | None = None) -> np.ndarray:
-            seed = self._next_seed if seed is None else seed
-            self._next_seed = None
-            observations, self.reset_infos = self.venv.reset(seed=seed, options=options)
-            return observations
-
-        def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-            return [getattr(self.venv, attr_name)] * self.num_envs  # one value for every entry
-
-        def step_wait(self):
-            obs, rewards, terminated, truncated, infos = self.venv.step_wait()
-            terminated = np.asarray(terminated, dtype=bool)
-            truncated = np.asarray(truncated, dtype=bool)
-            for i, info in enumerate(infos):
-                if truncated[i] or terminated[i]:
-                    info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-            return obs, rewards, terminated | truncated, infos
-
-    env = mamtp_mj.parallel_env(task=task)  # unseeded: PPO(seed=...) seeds the copies at reset
-    vec = ss.pettingzoo_env_to_vec_env_v1(env)
-    vec = ss.concat_vec_envs_v1(vec, envs, num_cpus=0, base_class="stable_baselines3")
-    return SharedPursuerVecEnv(vec.venv)
-
-
-def shared_policy(model, task):
-    """The trained PPO policy as the project's policy: obs ``[B, n, d]`` -> actions ``[B, n]``,
-    deterministic (the mean action), observations clipped as the environment clips them."""
-    from mamtp_mj.pettingzoo_env import observation_bound
-
-    bound = observation_bound(task)
-
-    def policy(obs: np.ndarray) -> np.ndarray:
-        b, n, d = obs.shape
-        flat = np.clip(obs.reshape(b * n, d), -bound, bound)
-        actions, _ = model.predict(flat, deterministic=True)
-        return np.asarray(actions, dtype=np.float64).reshape(b, n)
-
-    return policy
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:

@@ -1,4 +1,4 @@
-"""The mamtp command line: eval, train, sim2sim, render, sweep, bench, demo.
+"""The mamtp command line: eval, train, sim2sim, render, sweep, experiment, bench, demo.
 
 Every command that takes a task takes ``--task FILE.toml`` (or a preset name from ``configs/``)
 and any number of ``--set FIELD=VALUE``. Bad input prints one line and exits with code 2
@@ -16,12 +16,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from mamtp_mj.evaluation.scripted import SCRIPTED as SCRIPTED_POLICIES
+from mamtp_mj.evaluation.scripted import scripted_policy
 from mamtp_mj.files import check_output_dir, check_output_file
 from mamtp_mj.sim3d.sensors import PRESETS as SENSOR_PRESETS
 from mamtp_mj.task import TaskConfig, TaskError, load_task, parse_overrides, task_from_dict
 
 EXIT_BAD_INPUT = 2
-SCRIPTED = {"pursuit": "scripted pure pursuit", "pn": "scripted proportional navigation"}
+SCRIPTED = {name: entry.description for name, entry in SCRIPTED_POLICIES.items()}
 BENCHMARKS = ("env2d", "train", "mujoco", "controller", "sweep")
 
 
@@ -82,7 +84,8 @@ def _add_policy_args(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--policy", choices=sorted(SCRIPTED), default=None,
                    help="a scripted policy instead of a checkpoint: 'pursuit' = pure pursuit, "
-                        "'pn' = proportional navigation (turns observe_rates on)")
+                        "'pn' = proportional navigation, 'encircle' = the cooperative "
+                        "encirclement for faster evaders (both turn observe_rates on)")
     g.add_argument("--checkpoint", metavar="PATH", default=None,
                    help="a trained policy: policy.pt, a run's checkpoint.pt, or a run folder "
                         "(none: the shipped 3v3 DAO-MATD3 policy)")
@@ -98,18 +101,13 @@ def resolve_policy(policy: str | None, checkpoint: str | None, task_source: str 
                    overrides: Sequence[str]) -> tuple[Callable, TaskConfig, str]:
     """The policy callable, the task it runs on, and a description of the policy.
 
-    A scripted ``policy`` runs on the given task (default task; ``pn`` with ``observe_rates``
-    on). Otherwise the ``checkpoint`` (default: the shipped policy) runs on its own task, or on
-    ``task_source``; ``overrides`` apply to either.
+    A scripted ``policy`` runs on the given task (default task; ``pn`` and ``encircle`` with
+    ``observe_rates`` on). Otherwise the ``checkpoint`` (default: the shipped policy) runs on
+    its own task, or on ``task_source``; ``overrides`` apply to either.
     """
-    if policy is not None:
-        from mamtp_mj.evaluation.scripted import proportional_navigation_policy, pure_pursuit_policy
-
-        if policy == "pn":  # the line-of-sight rate is needed: observe_rates on
-            task = load_task(task_source, ["observe_rates=true", *overrides])
-            return proportional_navigation_policy(task), task, SCRIPTED[policy]
-        task = load_task(task_source, overrides)
-        return pure_pursuit_policy(task), task, SCRIPTED[policy]
+    if policy is not None:  # pn and encircle read the rate entries: observe_rates on
+        scripted, task = scripted_policy(policy, load_task(task_source, overrides))
+        return scripted, task, SCRIPTED[policy]
     import torch
 
     from training.evaluate import checkpoint_info, load_policy, shipped_policy_path
@@ -408,6 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--seed", type=_seed, default=0, help="evaluation seed")
     de.add_argument("--out", metavar="DIR", default="demo", help="output folder")
     de.set_defaults(func=cmd_demo)
+
+    from mamtp.experiments.run import add_parser as add_experiment_parser
+
+    add_experiment_parser(sub)  # mamtp experiment: the paper's figures (mamtp/experiments/)
     return parser
 
 

@@ -5,7 +5,9 @@ Observations and rewards divide lengths by the arena radius (the paper's scale, 
 
 Fields whose default depends on the team size (``max_steps``, ``avoid_radius``, ``apf_gamma``,
 ``replay`` in training) are ``None`` in a TOML file or left out, and resolved to the paper's
-value for ``n_pursuers`` at construction (Section 5.1: n > 6 changes them).
+value for ``n_pursuers`` at construction (Section 5.1: n > 6 changes them; with the allocation
+``policy3-no``, the paper's POLICY3-no, ``avoid_radius`` and ``apf_gamma`` keep their n <= 6
+values).
 """
 
 from __future__ import annotations
@@ -35,12 +37,21 @@ class EvaderPath(StrEnum):
 
 
 class Allocation(StrEnum):
-    """Target allocation strategies of Section 4.4.1 (docs/design.md §5)."""
+    """Target allocation strategies of Section 4.4.1 (docs/design.md §5). ``policy3-no`` is
+    the sampled POLICY3 of a task that keeps the n <= 6 collision parameters when n > 6 (the
+    paper's POLICY3-no): the same allocation as ``policy3-sample``, other task defaults."""
 
     POLICY1 = "policy1"
     POLICY2 = "policy2"
     POLICY3 = "policy3"
     POLICY3_SAMPLE = "policy3-sample"
+    FOCUS = "focus"  # beyond the paper: every pursuer on one target (docs/allocation.md)
+    POLICY3_NO = "policy3-no"
+
+    @property
+    def sampled(self) -> bool:
+        """Whether the strategy draws random maps (it needs ``samples`` and an ``rng``)."""
+        return self in (Allocation.POLICY3_SAMPLE, Allocation.POLICY3_NO)
 
 
 LARGE_TEAM = 6  # n above this uses the Section 5.1 large-team parameters
@@ -88,10 +99,11 @@ class TaskConfig:
     max_turn_rate: float = math.pi  # rad/s: pi/10 rad per 0.1 s step
     capture_radius: float = 0.35  # m, D_cap = 0.07 R
     body_diameter: float = 0.20  # m; the pursuer-pursuer collision distance R_i (0.04 R)
-    avoid_radius: float | None = None  # m, D_cz: 0.70 (0.14 R), 0.50 (0.10 R) when n > 6
+    avoid_radius: float | None = None  # m, D_cz: 0.70 (0.14 R), 0.50 (0.10 R) when n > 6*
     apf_alpha: float = 1.0  # weight of the pursuer-pursuer repulsion e_ij (Eq. 8)
     apf_beta: float = 0.3  # weight of the attraction toward the target e_Ti (Eq. 8)
-    apf_gamma: float | None = None  # weight of the policy's heading (Eq. 10): 1/2, 1/10 n > 6
+    apf_gamma: float | None = None  # weight of the policy's heading (Eq. 10): 1/2, 1/10 n > 6*
+    #   (*: not with the allocation policy3-no)
     pursuer_start_radius: float = 1.75  # m, pursuers start uniformly in this disc (0.35 R)
     evader_start_radius: float = 4.0  # m, evaders start between this and the border (0.8 R)
     circle_radius: float = 0.9  # single-circle path radius, fraction of R
@@ -110,10 +122,11 @@ class TaskConfig:
     def __post_init__(self) -> None:
         TASK_TABLE.check_types(self)  # the team-size fields may still be None here
         large = self.n_pursuers > LARGE_TEAM
+        large_collision = large and self.allocation is not Allocation.POLICY3_NO  # n > 6 set
         defaults = {
             "max_steps": 1000 if large else 500,
-            "avoid_radius": round((0.10 if large else 0.14) * self.arena_radius, 12),
-            "apf_gamma": 0.1 if large else 0.5,
+            "avoid_radius": round((0.10 if large_collision else 0.14) * self.arena_radius, 12),
+            "apf_gamma": 0.1 if large_collision else 0.5,
         }
         for name, value in defaults.items():
             if getattr(self, name) is None:
@@ -170,7 +183,8 @@ class TaskConfig:
         changed team size re-resolves them."""
         out = TASK_TABLE.to_dict(self)
         if explicit_only:
-            default = TaskConfig(n_pursuers=self.n_pursuers, arena_radius=self.arena_radius)
+            default = TaskConfig(n_pursuers=self.n_pursuers, arena_radius=self.arena_radius,
+                                 allocation=self.allocation)
             for name in ("max_steps", "avoid_radius", "apf_gamma"):
                 if out[name] == getattr(default, name):
                     out.pop(name)

@@ -50,8 +50,7 @@ def main() -> None:
     for n in (7, 8, 9):
         write(f"{n}v{n}_repulsive_v0.8_policy3-no",
               f"POLICY3-no: {n}v{n} with the n <= 6 collision parameters (D_cz 0.7 m, gamma 1/2)",
-              n_pursuers=n, n_evaders=n, relative_speed=0.8, allocation="policy3-sample",
-              avoid_radius=0.7, apf_gamma=0.5)
+              n_pursuers=n, n_evaders=n, relative_speed=0.8, allocation="policy3-no")
     print(f"wrote {len(list(OUT.glob('*.toml')))} presets to {OUT}")
 
 

@@ -21,7 +21,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for n in (3, 6):
         for speed in (0.8, 1.0):
-            for strategy in Allocation:
+            # the paper's strategies (policy3-no allocates as policy3-sample; focus is beyond it)
+            for strategy in (a for a in Allocation if a not in (Allocation.POLICY3_NO, Allocation.FOCUS)):
                 task = TaskConfig(n_pursuers=n, n_evaders=n, relative_speed=speed,
                                   allocation=strategy.value)
                 r = evaluate_2d(task, pure_pursuit_policy(task), EPISODES, seed=0)

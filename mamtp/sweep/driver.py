@@ -22,8 +22,9 @@ from typing import Any
 
 import tomli_w
 
+from mamtp.sweep.ppo import PPO_TABLE, sb3_missing
 from mamtp.sweep.records import latest, read_rows, write_outputs
-from mamtp.sweep.spec import SWEEP_TABLE, Sweep, SweepError, changed_cells
+from mamtp.sweep.spec import SWEEP_TABLE, Learner, Sweep, SweepError, changed_cells
 from mamtp.sweep.unit import Unit, run_cell, store_returned_files
 from mamtp_mj.files import check_output_dir, write_text_atomic
 
@@ -33,10 +34,16 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": "egl"
 
 
 def units_of(sweep: Sweep, out: str | Path) -> list[Unit]:
-    """The sweep's units as plain data, cell by cell."""
+    """The sweep's units as plain data, cell by cell (each with its cell's baselines)."""
     settings = SWEEP_TABLE.to_dict(sweep.settings)
-    return [Unit(cell.id, seed, cell.fields, cell.task.to_dict(), cell.train.to_dict(), settings,
-                 str(Path(out).resolve())) for cell, seed in sweep.units()]
+    units = []
+    for cell, seed in sweep.units():
+        own = settings if cell.baselines is None else {**settings,
+                                                       "baselines": [b.value for b in cell.baselines]}
+        units.append(Unit(cell.id, seed, cell.fields, cell.task.to_dict(), cell.train.to_dict(), own,
+                          str(Path(out).resolve()), cell.series, cell.learner.value,
+                          PPO_TABLE.to_dict(cell.ppo)))
+    return units
 
 
 def prepare_folder(sweep: Sweep, out: str | Path) -> Path:
@@ -95,9 +102,9 @@ def groups_of(units: list[Unit], side_by_side: bool) -> list[list[Unit]]:
 
 def _failed_row(unit: Unit, error: BaseException | str) -> dict[str, Any]:
     text = error if isinstance(error, str) else f"{type(error).__name__}: {error}"
-    return {"cell": unit.cell, "seed": unit.seed, "status": "failed", "fields": unit.fields,
-            "wall_s": None, "error": " ".join(str(text).split())[:500], "eval": {}, "eval_best": {},
-            "baselines": {}, "train": {}}
+    return {"cell": unit.cell, "seed": unit.seed, "series": unit.series, "status": "failed",
+            "fields": unit.fields, "wall_s": None, "error": " ".join(str(text).split())[:500],
+            "eval": {}, "eval_best": {}, "snapshots": {}, "baselines": {}, "train": {}}
 
 
 def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None, address: str | None = None,
@@ -118,6 +125,9 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None, address
     write_outputs(out, name, cells, list(rows.values()))
     if not todo:
         return list(rows.values())
+    missing = sb3_missing() if any(u.learner == Learner.PPO for u in todo) else None
+    if missing:
+        raise SweepError(missing)
     started = start_ray(workers or os.cpu_count() or 1, address)
     remote = ray.remote(max_retries=RETRIES, num_cpus=1)(task_fn)
     pending = {remote.remote(g): g for g in groups_of(todo, sweep.settings.side_by_side)}

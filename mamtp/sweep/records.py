@@ -40,9 +40,10 @@ def write_rows(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
 
 
 def flatten(row: dict[str, Any]) -> dict[str, Any]:
-    """One CSV row: cell, seed, status, wall_s, error, the grid fields, and every metric of
+    """One CSV row: cell, series, seed, status, wall_s, error, the grid fields, and every metric of
     every evaluation (``eval.2d.success_rate``, ``baselines.pn.3d.mean_steps_success``, ...)."""
-    flat: dict[str, Any] = {k: row.get(k) for k in ("cell", "seed", "status", "wall_s", "error")}
+    flat: dict[str, Any] = {k: row.get(k) for k in ("cell", "series", "seed", "status", "wall_s",
+                                                    "error")}
     flat.update({f"field.{k}": v for k, v in row.get("fields", {}).items()})
     sources = [("eval", row.get("eval", {})), ("eval_best", row.get("eval_best", {}))]
     sources += [(f"baselines.{name}", sims) for name, sims in row.get("baselines", {}).items()]

@@ -1,10 +1,13 @@
 """One unit of a sweep: one (cell, seed). Train with the project's trainer, then evaluate.
 
 A unit trains into ``DIR/runs/<cell>/seed<k>/`` (resuming from its last checkpoint when the
-folder holds one, starting afresh when it holds none), then evaluates the final
-(``policy.pt``) and the best (``policy_best.pt``) policy on the sweep's sims, and the scripted
-baselines on the same evaluation episodes (once per cell, cached in ``DIR/baselines/``). It
-returns its result row; it raises nothing: a failure is a row with ``status`` ``failed``.
+folder holds one, starting afresh when it holds none, and not at all when its ``run.json``
+says it finished), then evaluates the final (``policy.pt``) and the best (``policy_best.pt``,
+unless ``evaluate_best`` is off) policy on the sweep's sims, every snapshot on the
+``snapshots`` sims, and the scripted baselines on the same evaluation episodes (once per cell,
+cached in ``DIR/baselines/``). A cell of learner ``ppo`` trains Stable-Baselines3 PPO instead
+(``mamtp.sweep.ppo``: ``ppo_shared.zip``, evaluated as the final policy). It returns its result
+row; it raises nothing: a failure is a row with ``status`` ``failed``.
 """
 
 from __future__ import annotations
@@ -13,10 +16,13 @@ import json
 import shutil
 import time
 import traceback
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mamtp.sweep import ppo
+from mamtp.sweep.spec import Learner
 from mamtp_mj.evaluation.report import evaluation_report
 from mamtp_mj.files import write_bytes_atomic, write_text_atomic
 from mamtp_mj.task import TaskConfig, task_from_dict
@@ -24,7 +30,7 @@ from mamtp_mj.task import TaskConfig, task_from_dict
 # small files of a run that travel back to the driver with the row (a cluster's workers may
 # write on another machine's disk); checkpoint.pt and replay.pt stay where they were written
 RETURNED_FILES = ("config.toml", "metrics.csv", "run.json", "policy.pt", "policy_best.pt",
-                  "returns.png", "steps.png")
+                  "returns.png", "steps.png", ppo.MODEL_FILE, ppo.CONFIG_FILE)
 
 
 @dataclass(frozen=True)
@@ -36,19 +42,40 @@ class Unit:
     fields: dict[str, Any]
     task: dict[str, Any]
     train: dict[str, Any]
-    settings: dict[str, Any]  # the resolved [sweep] table
+    settings: dict[str, Any]  # the resolved [sweep] table (baselines: the cell's own)
     out: str  # the sweep folder
+    series: str | None = None
+    learner: str = Learner.MATD3.value
+    ppo: dict[str, Any] = field(default_factory=dict)  # the resolved [ppo] table
 
     @property
     def run_dir(self) -> Path:
         return Path(self.out) / "runs" / self.cell / f"seed{self.seed}"
 
 
+def finished_run(unit: Unit) -> dict[str, Any] | None:
+    """The run summary (``run.json``) of a unit whose training is complete, else None."""
+    path = unit.run_dir / "run.json"
+    if not path.is_file():
+        return None
+    summary = json.loads(path.read_text())
+    if unit.learner == Learner.PPO:
+        complete = (summary.get("timesteps") or 0) >= unit.ppo["timesteps"]
+        return summary if complete and (unit.run_dir / ppo.MODEL_FILE).is_file() else None
+    complete = summary.get("episodes") == unit.train["episodes"]
+    return summary if complete and (unit.run_dir / "policy.pt").is_file() else None
+
+
 def train_unit(unit: Unit) -> dict[str, Any]:
-    """Train (or finish training) the unit's run alone; the run summary."""
+    """Train (or finish training) the unit's run alone; the run summary. PPO keeps no
+    checkpoint: its run starts again."""
     from training.run import train
 
     run_dir = unit.run_dir
+    if unit.learner == Learner.PPO:
+        _fresh_folder(run_dir)
+        cfg = ppo.PPO_TABLE.from_dict(unit.ppo)
+        return ppo.train_ppo(task_from_dict(unit.task), cfg, unit.seed, run_dir)
     if (run_dir / "checkpoint.pt").is_file() and (run_dir / "config.toml").is_file():
         return train(None, resume=run_dir, progress=False, tensorboard=True)
     _fresh_folder(run_dir)
@@ -69,14 +96,24 @@ def _fresh_folder(run_dir: Path) -> None:
 
 
 def train_cell(units: list[Unit]) -> list[dict[str, Any]]:
-    """Train the units of one cell; their run summaries, in order. Side by side in this
-    process (``side_by_side``, and more than one unit) when none has started or all stopped at
-    one checkpoint; else each alone (a fresh start or a resume from its own checkpoint)."""
+    """Train the units of one cell; their run summaries, in order. A finished run is not
+    trained again. Side by side in this process (``side_by_side``, and more than one unit)
+    when none has started or all stopped at one checkpoint; else each alone (a fresh start or a
+    resume from its own checkpoint)."""
+    done = [finished_run(u) for u in units]
+    trained = iter(_train_units([u for u, s in zip(units, done, strict=True) if s is None]))
+    return [s if s is not None else next(trained) for s in done]
+
+
+def _train_units(units: list[Unit]) -> list[dict[str, Any]]:
     from training.run import RunError
     from training.side_by_side import train_side_by_side
 
+    if not units:
+        return []
     started = [(u.run_dir / "checkpoint.pt").is_file() for u in units]
-    if len(units) < 2 or not units[0].settings.get("side_by_side", True) or any(started) != all(started):
+    if (len(units) < 2 or units[0].learner == Learner.PPO or not units[0].settings.get("side_by_side", True)
+            or any(started) != all(started)):
         return [train_unit(u) for u in units]
     dirs = [u.run_dir for u in units]
     if all(started):
@@ -91,9 +128,9 @@ def train_cell(units: list[Unit]) -> list[dict[str, Any]]:
 
 
 def _evaluate(task: TaskConfig, policy: Any, name: str, checkpoint: str | None,
-              settings: dict[str, Any]) -> dict[str, Any]:
+              settings: dict[str, Any], sims: Sequence[str] | None = None) -> dict[str, Any]:
     out = {}
-    for sim in settings["evaluate"]:
+    for sim in settings["evaluate"] if sims is None else sims:
         episodes = settings["episodes_2d"] if sim == "2d" else settings["episodes_3d"]
         out[sim] = evaluation_report(task, policy, sim=sim, episodes=episodes,
                                      seed=settings["eval_seed"], sensors=settings["sensors"],
@@ -105,7 +142,7 @@ def _evaluate(task: TaskConfig, policy: Any, name: str, checkpoint: str | None,
 def baselines(unit: Unit) -> dict[str, Any]:
     """The scripted baselines on the cell's task and the unit's evaluation episodes, computed
     once per cell (``DIR/baselines/<cell>.json``; every seed of a cell shares them)."""
-    from mamtp_mj.evaluation.scripted import proportional_navigation_policy, pure_pursuit_policy
+    from mamtp_mj.evaluation.scripted import SCRIPTED, scripted_policy
 
     if not unit.settings["baselines"]:
         return {}
@@ -115,13 +152,8 @@ def baselines(unit: Unit) -> dict[str, Any]:
     task = task_from_dict(unit.task)
     out = {}
     for name in unit.settings["baselines"]:
-        if name == "pn":  # PN steers on the line-of-sight rate: the rate entries on
-            pn_task = task.replace(observe_rates=True)
-            out[name] = _evaluate(pn_task, proportional_navigation_policy(pn_task),
-                                  "scripted proportional navigation", None, unit.settings)
-        else:
-            out[name] = _evaluate(task, pure_pursuit_policy(task), "scripted pure pursuit", None,
-                                  unit.settings)
+        policy, task_used = scripted_policy(name, task)  # pn, encircle: the rate entries on
+        out[name] = _evaluate(task_used, policy, SCRIPTED[name].description, None, unit.settings)
     write_text_atomic(cache, json.dumps(out, default=str))
     return out
 
@@ -132,19 +164,53 @@ def _error_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}{where}"
 
 
-def evaluate_unit(unit: Unit, summary: dict[str, Any]) -> dict[str, Any]:
-    """The row of a trained unit: its final and best policy and the baselines evaluated."""
+def _load(unit: Unit, path: Path, task: TaskConfig) -> Any:
+    if unit.learner == Learner.PPO:
+        return ppo.load_ppo_policy(path, task)
     from training.evaluate import load_policy
 
+    return load_policy(path, task)
+
+
+def _policy_files(unit: Unit) -> list[tuple[str, str]]:
+    """(row key, file) of the policies a unit evaluates."""
+    if unit.learner == Learner.PPO:
+        return [("eval", ppo.MODEL_FILE)]
+    best = [("eval_best", "policy_best.pt")] if unit.settings.get("evaluate_best", True) else []
+    return [("eval", "policy.pt"), *best]
+
+
+def evaluate_snapshots(unit: Unit, task: TaskConfig) -> dict[str, dict[str, Any]]:
+    """Every evaluated policy of the training (``snapshots/policy_epNNNNNN.pt``) on the
+    ``snapshots`` sims: ``{episode: {sim: report}}`` (the reports without their task)."""
+    from training.evaluate import load_policy
+
+    sims = unit.settings.get("snapshots") or []
+    if not sims or unit.learner == Learner.PPO:
+        return {}
+    out = {}
+    for path in sorted((unit.run_dir / "snapshots").glob("policy_ep*.pt")):
+        reports = _evaluate(task, load_policy(path, task), f"checkpoint {path}", str(path),
+                            unit.settings, sims)
+        out[str(int(path.stem.removeprefix("policy_ep")))] = {
+            sim: {k: v for k, v in r.items() if k != "task"} for sim, r in reports.items()}
+    return out
+
+
+def evaluate_unit(unit: Unit, summary: dict[str, Any]) -> dict[str, Any]:
+    """The row of a trained unit: its final (and best) policy, its snapshots and the baselines
+    evaluated."""
     task = task_from_dict(unit.task)
     row: dict[str, Any] = {"eval": {}, "eval_best": {}}
-    for key, name in (("eval", "policy.pt"), ("eval_best", "policy_best.pt")):
+    for key, name in _policy_files(unit):
         path = unit.run_dir / name
         if path.is_file():
-            row[key] = _evaluate(task, load_policy(path, task), f"checkpoint {path}", str(path),
+            row[key] = _evaluate(task, _load(unit, path, task), f"checkpoint {path}", str(path),
                                  unit.settings)
+    row["snapshots"] = evaluate_snapshots(unit, task)
     row["baselines"] = baselines(unit)
-    row["train"] = {k: summary.get(k) for k in ("episodes", "wall_s", "best_eval", "final_eval")}
+    keys = ("episodes", "timesteps", "wall_s", "best_eval", "final_eval")
+    row["train"] = {k: summary.get(k) for k in keys if k in summary}
     return row
 
 
@@ -165,9 +231,10 @@ def run_cell(units: list[Unit]) -> list[dict[str, Any]]:
     rows = []
     for unit, summary in zip(units, summaries, strict=True):
         t0 = time.perf_counter()
-        row: dict[str, Any] = {"cell": unit.cell, "seed": unit.seed, "status": "failed",
-                               "fields": unit.fields, "wall_s": 0.0, "error": None, "eval": {},
-                               "eval_best": {}, "baselines": {}, "train": {}}
+        row: dict[str, Any] = {"cell": unit.cell, "seed": unit.seed, "series": unit.series,
+                               "status": "failed", "fields": unit.fields, "wall_s": 0.0,
+                               "error": None, "eval": {}, "eval_best": {}, "snapshots": {},
+                               "baselines": {}, "train": {}}
         try:
             if isinstance(summary, BaseException):
                 raise summary

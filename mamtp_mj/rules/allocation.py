@@ -18,9 +18,14 @@ Strategies (the ``Allocation`` enum of ``mamtp_mj.task``), with ``a`` alive targ
   vectorized over the batch, which is faster there and equally exact.
 - ``policy3-sample``: the paper's variant: ``samples`` random valid maps, the best by the same
   (max, sum) objective.
+- ``focus`` (beyond the paper, for evaders faster than the pursuers): every pursuer chases the
+  same alive target, the one whose farthest pursuer is nearest (then the smallest summed
+  distance), so that the whole team encircles one target at a time.
+- ``policy3-no``: the same sampled allocation; the name marks a task that keeps the n <= 6
+  collision parameters when n > 6 (the paper's POLICY3-no; ``mamtp_mj.task``).
 
-Ties: POLICY1 and POLICY2 break ties by the lowest index (target, then pursuer-target pair in
-row-major order); POLICY3 returns one of the optimal maps (which one is unspecified).
+Ties: POLICY1, POLICY2 and focus break ties by the lowest index (target, then pursuer-target
+pair in row-major order); POLICY3 returns one of the optimal maps (which one is unspecified).
 """
 
 from __future__ import annotations
@@ -110,8 +115,8 @@ def allocate(
     """Target index of every pursuer, int64 [B, n] (-1 where an environment has no alive target).
 
     ``pursuer_xy`` [B, n, 2], ``target_xy`` [B, m, 2] (same length unit), ``alive`` [B, m] bool.
-    ``samples`` and ``rng`` (a ``numpy.random.Generator``, required) are used by
-    ``"policy3-sample"`` only.
+    ``samples`` and ``rng`` (a ``numpy.random.Generator``, required) are used by the sampled
+    strategies (``"policy3-sample"``, ``"policy3-no"``) only.
     """
     kind = _strategy(strategy)
     p, t, al = _check_inputs(pursuer_xy, target_xy, alive)
@@ -139,11 +144,11 @@ def _allocate_checked(
     samples: int,
     rng: np.random.Generator | None,
 ) -> np.ndarray:
-    if kind is Allocation.POLICY3_SAMPLE:
+    if kind.sampled:
         if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
             raise ValueError(f"samples={samples!r}; expected an integer >= 1")
         if not isinstance(rng, np.random.Generator):
-            raise ValueError(f"rng={rng!r}; policy3-sample needs a numpy.random.Generator")
+            raise ValueError(f"rng={rng!r}; {kind.value} needs a numpy.random.Generator")
     b, n, m = d.shape
     if n == 0 or m == 0 or b == 0:
         return np.full((b, n), -1, dtype=np.int64)
@@ -153,7 +158,9 @@ def _allocate_checked(
         out = _policy2(d, alive)
     elif kind is Allocation.POLICY3:
         out = _policy3(d, alive)
-    else:
+    elif kind is Allocation.FOCUS:
+        out = _focus(d, alive)
+    else:  # policy3-sample, policy3-no
         out = _policy3_sample(d, alive, int(samples), rng)
     out[~alive.any(axis=1)] = -1
     return out
@@ -195,6 +202,15 @@ def assignment_cost_from_distances(
 def _policy1(d: np.ndarray, alive: np.ndarray) -> np.ndarray:
     mean = np.where(alive, d.mean(axis=1), _INF)  # [B, m]
     best = np.argmin(mean, axis=1)  # lowest index among ties
+    return np.repeat(best[:, None], d.shape[1], axis=1).astype(np.int64)
+
+
+def _focus(d: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """Every pursuer on the alive target of lexicographically smallest (largest pursuer
+    distance, summed distance); the lowest index among exact ties."""
+    top = np.where(alive, d.max(axis=1), _INF)  # [B, m]
+    total = np.where(alive & (top == top.min(axis=1, keepdims=True)), d.sum(axis=1), _INF)
+    best = np.argmin(total, axis=1)
     return np.repeat(best[:, None], d.shape[1], axis=1).astype(np.int64)
 
 

@@ -25,7 +25,7 @@ from mamtp_mj.rules.events import (
     reward,
 )
 from mamtp_mj.rules.motion import check_actions, norm2, pursuer_step
-from mamtp_mj.task import Allocation, TaskConfig
+from mamtp_mj.task import TaskConfig
 
 
 def env_generators(seed: int | Sequence[int] | Sequence[np.random.Generator] | None, num_envs: int
@@ -151,7 +151,7 @@ class Pursuit2D:
         strategy = self.task.allocation
         p_xy, e_xy = self._perceived_xy()
         args = (p_xy[idx], e_xy[idx], self.e_alive[idx])
-        if strategy == Allocation.POLICY3_SAMPLE.value:  # per-env streams keep runs reproducible
+        if strategy.sampled:  # per-env streams keep runs reproducible
             return np.concatenate([
                 allocate(strategy, *(a[k:k + 1] for a in args),
                          samples=self.task.policy3_samples, rng=self._rngs[b])

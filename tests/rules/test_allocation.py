@@ -55,8 +55,8 @@ def _assert_valid(assign, alive, strategy):
             continue
         assert np.all(assign[e] >= 0) and np.all(alive[e][assign[e]])
         used = set(assign[e].tolist())
-        if strategy == "policy1":
-            assert len(used) == 1
+        if strategy in ("policy1", "focus"):
+            assert len(used) == 1  # one common target
         elif n <= a:
             assert len(used) == n  # injective (one-to-one when n == a)
         else:
@@ -407,3 +407,12 @@ def test_bench_allocation_returns_json_numbers():
     back = json.loads(json.dumps(out))
     assert all(isinstance(v, float) and math.isfinite(v) for v in back.values())
     assert all(back[k] > 0 for k in keys)
+
+
+def test_policy3_no_allocates_as_policy3_sample():
+    p, t, alive = _instances(np.random.default_rng(3), 4, 7, 7, 0)
+    same = [allocate(s, p, t, alive, samples=50, rng=np.random.default_rng(9))
+            for s in ("policy3-sample", "policy3-no")]
+    assert np.array_equal(*same)
+    with pytest.raises(ValueError, match="policy3-no needs a numpy.random.Generator"):
+        allocate("policy3-no", p, t, alive)

@@ -48,6 +48,17 @@ def test_large_teams_get_the_section_5_1_changes_unless_given():
     assert TaskConfig(max_steps=200).replace(n_pursuers=9).max_steps == 200
 
 
+def test_policy3_no_keeps_the_small_team_collision_parameters_unless_given():
+    no = TaskConfig(n_pursuers=9, n_evaders=9, allocation="policy3-no")
+    assert (no.max_steps, no.avoid_radius, no.apf_gamma) == (1000, 0.7, 0.5)
+    assert TaskConfig(allocation="policy3-no") == TaskConfig(allocation="policy3-no", avoid_radius=0.7)
+    assert TaskConfig(n_pursuers=9, allocation="policy3-no", avoid_radius=0.5).avoid_radius == 0.5
+    # the defaults follow the allocation when it changes, as they follow the team size
+    assert no.replace(allocation="policy3-sample").avoid_radius == 0.5
+    assert TaskConfig(n_pursuers=9, allocation="policy3-sample").replace(
+        allocation="policy3-no").apf_gamma == 0.5
+
+
 @pytest.mark.parametrize(("field", "value", "message"), [
     ("n_pursuers", 0, "n_pursuers=0"),
     ("n_evaders", -1, "n_evaders=-1"),
@@ -101,7 +112,7 @@ def test_every_preset_loads_and_names_its_setting():
         if name[0].isdigit():
             assert name.startswith(f"{task.n_pursuers}v{task.n_evaders}_{task.evader_path}")
     no = load_task("9v9_repulsive_v0.8_policy3-no")
-    assert no.avoid_radius == 0.7 and no.apf_gamma == 0.5 and no.allocation == "policy3-sample"
+    assert no.avoid_radius == 0.7 and no.apf_gamma == 0.5 and no.allocation == "policy3-no"
     with pytest.raises(TaskError, match="does not exist"):
         load_task("no_such_preset")
 

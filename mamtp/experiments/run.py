@@ -1,0 +1,212 @@
+"""``mamtp experiment fig7|...|fig12|all``: run the figures' sweeps (resumable) and draw them.
+
+Output folder ``DIR`` (default ``runs/experiments/<profile>``): ``DIR/sweeps/<sweep name>/``
+is each figure's sweep folder (``fig10`` and ``fig11`` share ``fig10_11``), with
+``experiment.json`` (profile, seeds, commit) beside the sweep's own files; ``DIR/figN.json``,
+``figN.md`` and ``figN.png`` are the figures. Everything is validated (every sweep built, every
+folder checked against the sweep it holds) before anything trains; one Ray serves every sweep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Profile, baseline_cost_s, unit_cost_s
+from mamtp.sweep.ppo import sb3_missing
+from mamtp.sweep.spec import Learner, Sweep, parse_seeds
+from mamtp_mj.files import check_output_dir, write_text_atomic
+
+ALL = "all"
+META_FILE = "experiment.json"
+ROOT = Path(__file__).resolve().parents[2]
+
+
+class ExperimentError(ValueError):
+    """Bad input or missing results (one line, exit code 2)."""
+
+
+def add_parser(sub: Any) -> None:
+    """Register ``mamtp experiment`` on the command line's subparsers."""
+    from mamtp.cli import _positive_int
+
+    p = sub.add_parser("experiment", help="the paper's Figures 7 to 12 in 2D and MuJoCo (sweeps)",
+                       description="Run the sweep of each figure (configs/experiments/fig<N>.toml, "
+                                   "resumable) under a profile, then draw figN.png, figN.md and "
+                                   "figN.json.")
+    p.add_argument("figure", choices=[*FIGURES, ALL], help="which figure, or all six")
+    p.add_argument("--profile", choices=list(PROFILES), default="quick",
+                   help="smoke: every pipeline, tiny; quick: all six figures in <= 6 h on 2 "
+                        "cores; paper: the paper's training budget (for a Ray cluster)")
+    p.add_argument("--seeds", metavar="0,1,2", default=None,
+                   help="training seeds (none: the profile's; smoke 0, else 0,1,2)")
+    p.add_argument("--workers", type=_positive_int, default=None,
+                   help="local Ray worker CPUs (none: the machine's cores)")
+    p.add_argument("--address", metavar="ADDR", default=None,
+                   help="a running Ray cluster (or RAY_ADDRESS); none: a local Ray, without its "
+                        "dashboard")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="output folder (none: runs/experiments/<profile>); a rerun resumes it")
+    p.add_argument("--plot-only", action="store_true",
+                   help="draw the figures from the results in DIR, training nothing")
+    p.set_defaults(func=command)
+
+
+def command(args: argparse.Namespace) -> int:
+    """The ``mamtp experiment`` command; its exit code (1 when a unit failed)."""
+    names = list(FIGURES) if args.figure == ALL else [args.figure]
+    seeds = None if args.seeds is None else parse_seeds(args.seeds)
+    out = args.out or str(Path("runs") / "experiments" / args.profile)
+    return run_experiment([FIGURES[n] for n in names], PROFILES[args.profile], out, seeds=seeds,
+                          workers=args.workers, address=args.address, plot_only=args.plot_only)
+
+
+def folder_of(out: Path, sweep: Sweep) -> Path:
+    return out / "sweeps" / sweep.settings.name
+
+
+def plan(figures: Sequence[Figure], profile: Profile,
+         seeds: Sequence[int] | None) -> tuple[dict[str, Sweep], dict[str, str]]:
+    """The distinct sweeps (by name) and each figure's sweep name; figures sharing a sweep
+    name must resolve to the same sweep."""
+    from mamtp.experiments.spec import figure_sweep
+
+    sweeps: dict[str, Sweep] = {}
+    of: dict[str, str] = {}
+    for figure in figures:
+        sweep = figure_sweep(figure, profile, seeds)
+        name = sweep.settings.name
+        if name in sweeps and sweeps[name].to_dict() != sweep.to_dict():
+            raise ExperimentError(f"{figure.file} names the sweep {name!r} of another figure "
+                                  "but differs from it")
+        sweeps.setdefault(name, sweep)
+        of[figure.name] = name
+    return sweeps, of
+
+
+def git_commit() -> str | None:
+    """The checkout's HEAD commit (``-dirty`` when tracked files changed), or None."""
+    def git(*cmd: str) -> str | None:
+        try:
+            proc = subprocess.run(["git", *cmd], cwd=ROOT, capture_output=True, text=True, timeout=20)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return proc.stdout.strip() if proc.returncode == 0 else None
+
+    head = git("rev-parse", "HEAD")
+    if head is None:
+        return None
+    return head + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def pending(sweeps: dict[str, Sweep], out: Path) -> list[tuple[Sweep, Any]]:
+    """(sweep, cell) of every unit not finished in its sweep folder, one entry per unit."""
+    from mamtp.sweep.records import latest, read_rows
+
+    todo = []
+    for sweep in sweeps.values():
+        rows = latest(read_rows(folder_of(out, sweep) / "results.jsonl"))
+        todo += [(sweep, cell) for cell, seed in sweep.units()
+                 if rows.get((cell.id, seed), {}).get("status") != "done"]
+    return todo
+
+
+def estimate(todo: Sequence[tuple[Sweep, Any]]) -> float:
+    """Estimated CPU seconds of the pending units (and their cells' baselines)."""
+    cells = {(sweep.settings.name, cell.id): (sweep, cell) for sweep, cell in todo}
+    return (sum(unit_cost_s(sweep, cell) for sweep, cell in todo)
+            + sum(baseline_cost_s(sweep, cell) for sweep, cell in cells.values()))
+
+
+def _announce(figures: Sequence[Figure], profile: Profile, sweeps: dict[str, Sweep],
+              todo: Sequence[tuple[Sweep, Any]], out: Path, workers: int, address: str | None) -> None:
+    cost = estimate(todo)
+    total = sum(len(s.units()) for s in sweeps.values())
+    where = "on the cluster" if address else f"about {_hours(cost / workers)} on {workers} workers"
+    print(f"experiment {', '.join(f.name for f in figures)}, profile {profile.name} "
+          f"({profile.summary}): {len(todo)} of {total} units to run; estimated "
+          f"{_hours(cost, 'core-')}, {where}; results in {out}", file=sys.stderr)
+
+
+def _hours(seconds: float, kind: str = "") -> str:
+    if seconds < 3600:
+        return f"{seconds / 60:.0f} {kind}minutes"
+    return f"{seconds / 3600:.1f} {kind}hours"
+
+
+def run_experiment(figures: Sequence[Figure], profile: Profile, out: str | Path,
+                   seeds: Sequence[int] | None = None, workers: int | None = None,
+                   address: str | None = None, plot_only: bool = False,
+                   progress: bool = True) -> int:
+    """Run (unless ``plot_only``) and draw ``figures``; the exit code (1: a unit failed)."""
+    from mamtp.sweep.driver import prepare_folder
+
+    sweeps, of = plan(figures, profile, seeds)
+    out = check_output_dir(out, "--out")
+    if plot_only:
+        return draw(figures, of, sweeps, out, profile, seeds, require=True)
+    workers = workers or os.cpu_count() or 1
+    for sweep in sweeps.values():  # refuse a folder holding other cells before any work
+        prepare_folder(sweep, folder_of(out, sweep))
+    todo = pending(sweeps, out)
+    missing = sb3_missing() if any(cell.learner is Learner.PPO for _, cell in todo) else None
+    if missing:
+        raise ExperimentError(missing)
+    _announce(figures, profile, sweeps, todo, out, workers, address)
+    meta = {"profile": profile.name, "seeds": list(next(iter(sweeps.values())).settings.seeds),
+            "commit": git_commit()}
+    for name, sweep in sweeps.items():
+        path = folder_of(out, sweep) / META_FILE
+        before = json.loads(path.read_text()).get("figures", []) if path.is_file() else []
+        figs = sorted({*before, *(f for f, s in of.items() if s == name)})
+        write_text_atomic(path, json.dumps({**meta, "figures": figs}, indent=1) + "\n")
+    failed = _run_sweeps(sweeps, out, workers, address, progress) if todo else 0
+    draw(figures, of, sweeps, out, profile, seeds, require=False)
+    if failed:
+        print(f"experiment: {failed} unit(s) failed (listed in each sweep's summary.md); a "
+              "rerun retries them", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _run_sweeps(sweeps: dict[str, Sweep], out: Path, workers: int, address: str | None,
+                progress: bool) -> int:
+    """Every sweep on one Ray; the number of failed units."""
+    import ray
+
+    from mamtp.sweep.driver import run_sweep, start_ray
+
+    started = start_ray(workers, address)
+    try:
+        rows = [r for sweep in sweeps.values()
+                for r in run_sweep(sweep, folder_of(out, sweep), workers, address, progress)]
+    finally:
+        if started:
+            ray.shutdown()
+    return sum(r["status"] != "done" for r in rows)
+
+
+def draw(figures: Sequence[Figure], of: dict[str, str], sweeps: dict[str, Sweep], out: Path,
+         profile: Profile, seeds: Sequence[int] | None, require: bool) -> int:
+    """Write every figure from its sweep folder; ``require``: a folder without results is an
+    error (``--plot-only``), else the figure is left out."""
+    from mamtp.experiments.figures import write_figure
+
+    for figure in figures:
+        folder = folder_of(out, sweeps[of[figure.name]])
+        if not (folder / "results.jsonl").is_file() or not (folder / "sweep.toml").is_file():
+            if require:
+                raise ExperimentError(f"no results for {figure.name} in {str(folder)!r}: run "
+                                      f"mamtp experiment {figure.name} --out {out} first")
+            continue
+        meta_path = folder / META_FILE
+        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        meta.setdefault("profile", profile.name)
+        paths = write_figure(figure, folder, out, meta, seeds)
+        print(f"wrote {', '.join(str(p) for p in paths)}", file=sys.stderr)
+    return 0

@@ -1,0 +1,200 @@
+"""The figures, the profiles and the time estimate of ``mamtp experiment``.
+
+A figure is a sweep file of ``configs/experiments/`` (``figN.toml``, the paper profile as it
+stands) and how to draw it: its x axis (a cell field, or the training episode for the curves
+of Fig. 10 and 11). A profile scales every figure's budget: ``smoke`` (every pipeline, tiny),
+``quick`` (all six figures, 3 seeds, both sims in at most 6 hours on a 2-core machine) and
+``paper`` (the paper's training budget, for a Ray cluster).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from mamtp.sweep.spec import Learner, Sweep, build_sweep, grid_fields
+from mamtp_mj.task import LARGE_TEAM
+
+EPISODE = "episode"  # the x field of the curves over training (Fig. 10 and 11)
+TEAM = "pursuers n = evaders m"
+SPEED = "relative speed (evader speed / pursuer speed)"
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One figure: its sweep file ``configs/experiments/<name>.toml``, its x axis (a cell field
+    or :data:`EPISODE`) with its label, and whether it has the per-pursuer return panel."""
+
+    name: str
+    title: str
+    x_field: str
+    x_label: str
+    returns: bool = False
+
+    @property
+    def file(self) -> Path:
+        return Path(str(resources.files("mamtp_configs"))) / "experiments" / f"{self.name}.toml"
+
+    @property
+    def curves(self) -> bool:
+        """Curves over training (x = the training episode), not points over a grid."""
+        return self.x_field == EPISODE
+
+
+FIGURES = {f.name: f for f in (
+    Figure("fig7", "Fig. 7: team size, relative speed 0.8", "task.n_pursuers", TEAM),
+    Figure("fig8", "Fig. 8: large teams (n > 6 parameters), relative speed 0.8", "task.n_pursuers",
+           TEAM),
+    Figure("fig9", "Fig. 9: relative speed, 3v3", "task.relative_speed", SPEED),
+    Figure("fig10", "Fig. 10: each pursuer's return over training, 3v3 at 1.0", EPISODE,
+           "training episode", returns=True),
+    Figure("fig11", "Fig. 11: steps over training, 3v3 at 1.0", EPISODE, "training episode"),
+    Figure("fig12", "Fig. 12: ablation over relative speed, 3v3", "task.relative_speed", SPEED),
+)}
+
+SMOKE_TRAIN = {"episodes": 4, "batch_size": 32, "replay_size": 300, "hidden": [16], "num_envs": 2,
+               "warmup_steps": 16, "eval_every": 4, "eval_episodes": 2, "checkpoint_every": 2}
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A budget for every figure. ``episodes`` / ``episodes_large``: training episodes per run
+    for n <= 6 / n > 6 (None: the file's, the paper's); ``episodes_2d`` / ``episodes_3d``:
+    evaluation episodes per point and seed; ``ppo_timesteps``; ``curve_points``: evaluations
+    over a training of the curve figures (None: the file's ``eval_every``); ``x_points``: 2
+    keeps the first and last x only; ``task`` / ``train`` / ``ppo``: fields over every cell."""
+
+    name: str
+    summary: str
+    seeds: tuple[int, ...] = (0, 1, 2)
+    episodes: int | None = None
+    episodes_large: int | None = None
+    episodes_2d: int | None = None
+    episodes_3d: int | None = None
+    ppo_timesteps: int | None = None
+    curve_points: int | None = None
+    x_points: int | None = None
+    task: dict[str, Any] = field(default_factory=dict)
+    train: dict[str, Any] = field(default_factory=dict)
+    ppo: dict[str, Any] = field(default_factory=dict)
+
+
+PROFILES = {p.name: p for p in (
+    Profile("smoke", "every figure's pipeline end to end, tiny (minutes; numbers meaningless)",
+            seeds=(0,), episodes_2d=3, episodes_3d=1, curve_points=2, x_points=2,
+            task={"max_steps": 60},
+            train=SMOKE_TRAIN, ppo={"timesteps": 48, "n_steps": 16, "batch_size": 16, "envs": 1}),
+    Profile("quick", "4 % of the paper's training budget: 400 episodes per run (600 for n > 6), "
+            "PPO 120,000 timesteps, 500 2D and 20 MuJoCo evaluation episodes per point",
+            episodes=400, episodes_large=600, episodes_3d=20, ppo_timesteps=120_000,
+            curve_points=10),
+    Profile("paper", "the paper's budget: 10,000 training episodes per run (15,000 for n > 6), "
+            "PPO 1,200,000 timesteps, 500 2D and 100 MuJoCo evaluation episodes per point"),
+)}
+
+
+def _grid_subset(raw: dict[str, Any], x_field: str, points: int) -> None:
+    """Keep ``points`` x values (the first and the last for 2) of the grid key setting x."""
+    for key, values in raw.get("grid", {}).items():
+        if x_field in grid_fields(key) and len(values) > points:
+            step = (len(values) - 1) / (points - 1)
+            raw["grid"][key] = [values[round(k * step)] for k in range(points)]
+
+
+def _overrides(profile: Profile, episodes: int | None, eval_every: int | None) -> list[str]:
+    def toml(value: Any) -> str:
+        return repr(value).lower() if isinstance(value, bool) else repr(value).replace("'", '"')
+
+    out = [f"task.{k}={toml(v)}" for k, v in profile.task.items()]
+    out += [f"train.{k}={toml(v)}" for k, v in profile.train.items()]
+    out += [f"ppo.{k}={toml(v)}" for k, v in profile.ppo.items()]
+    for key, value in (("sweep.episodes_2d", profile.episodes_2d),
+                       ("sweep.episodes_3d", profile.episodes_3d),
+                       ("ppo.timesteps", profile.ppo_timesteps), ("train.episodes", episodes),
+                       ("train.eval_every", eval_every)):
+        if value is not None:
+            out.append(f"{key}={value}")
+    return out
+
+
+def figure_sweep(figure: Figure, profile: Profile, seeds: Sequence[int] | None = None) -> Sweep:
+    """The figure's sweep under ``profile`` (``seeds``: None, the profile's). One-line
+    :class:`~mamtp.sweep.spec.SweepError` for a bad file or value."""
+    raw = tomllib.loads(figure.file.read_text())
+    if profile.x_points is not None and not figure.curves:
+        _grid_subset(raw, figure.x_field, profile.x_points)
+    seeds = list(profile.seeds if seeds is None else seeds)
+    sweep = build_sweep(raw, seeds, _overrides(profile, None, None))
+    large = {c.task.n_pursuers > LARGE_TEAM for c in sweep.cells}
+    if len(large) > 1:
+        raise ValueError(f"{figure.file}: mixes teams of n <= {LARGE_TEAM} and n > {LARGE_TEAM}, "
+                         "whose training budgets differ; split it")
+    episodes = profile.episodes_large if large == {True} else profile.episodes
+    eval_every = None
+    if figure.curves and profile.curve_points is not None:
+        total = episodes or sweep.cells[0].train.episodes
+        eval_every = max(1, total // profile.curve_points)
+    if episodes is None and eval_every is None:
+        return sweep
+    return build_sweep(raw, seeds, _overrides(profile, episodes, eval_every))
+
+
+# ---- the time estimate: measured on this project's 2-core machine, one thread, CPU time ----
+TRAIN_S_PER_STEP_3V3 = 0.49e-3  # s per environment step, updates included (3v3_matd3 settings)
+TRAIN_S_PER_STEP_6V6 = 0.83e-3  # the same at 6v6
+STEPS_PER_EPISODE_PER_PURSUER = 80  # training episodes average 240 steps at 3v3 (capped below)
+EVAL2D_S_PER_STEP_3V3 = 36e-6  # evaluate_2d with a trained actor (shipped policy, 500 episodes)
+EVAL3D_EPISODES_PER_S_3V3 = 1.8  # README: eval3d_episodes_per_s_3v3 (one process, B = 32)
+EVAL3D_EPISODES_PER_S_9V9 = 0.22
+PPO_S_PER_TIMESTEP = 70.0 / 122_880  # examples/README.md: 122,880 timesteps in 70 s of CPU
+SIDE_BY_SIDE_SPEEDUP_MAX = 1.37  # README: seed_batch_speedup_4 (seeds of a cell side by side)
+UNIT_OVERHEAD_S = 3.0  # per unit: imports, plots, files (the smoke profile, measured here)
+
+
+def _scale(n: int, at_3: float, at_other: float, other: int) -> float:
+    """A power law in the team size through (3, at_3) and (other, at_other)."""
+    return at_3 * (n / 3) ** (math.log(at_other / at_3) / math.log(other / 3))
+
+
+def _steps(cell: Any) -> float:
+    return min(cell.task.max_steps, STEPS_PER_EPISODE_PER_PURSUER * cell.task.n_pursuers)
+
+
+def _eval_s(cell: Any, episodes_2d: int, episodes_3d: int, sims: Sequence[str]) -> float:
+    n = cell.task.n_pursuers
+    out = 0.0
+    if "2d" in sims:
+        out += episodes_2d * _steps(cell) * EVAL2D_S_PER_STEP_3V3 * (n / 3) ** 0.7
+    if "3d" in sims:
+        out += episodes_3d / _scale(n, EVAL3D_EPISODES_PER_S_3V3, EVAL3D_EPISODES_PER_S_9V9, 9)
+    return out
+
+
+def unit_cost_s(sweep: Sweep, cell: Any) -> float:
+    """Estimated CPU seconds of one unit of ``cell``: training, its evaluations, snapshots."""
+    s = sweep.settings
+    if cell.learner is Learner.PPO:
+        train = cell.ppo.timesteps * PPO_S_PER_TIMESTEP
+        policies, snapshots = 1, 0
+    else:
+        per_step = _scale(cell.task.n_pursuers, TRAIN_S_PER_STEP_3V3, TRAIN_S_PER_STEP_6V6, 6)
+        seeds = len(s.seeds)
+        speedup = min(SIDE_BY_SIDE_SPEEDUP_MAX, 1 + 0.15 * (seeds - 1)) if s.side_by_side else 1.0
+        train = cell.train.episodes * _steps(cell) * per_step / speedup
+        policies = 2 if s.evaluate_best else 1
+        snapshots = cell.train.episodes // cell.train.eval_every + 1 if s.snapshots else 0
+    evaluate = policies * _eval_s(cell, s.episodes_2d, s.episodes_3d, s.evaluate)
+    evaluate += snapshots * _eval_s(cell, s.episodes_2d, s.episodes_3d, s.snapshots)
+    return UNIT_OVERHEAD_S + train + evaluate
+
+
+def baseline_cost_s(sweep: Sweep, cell: Any) -> float:
+    """Estimated CPU seconds of a cell's scripted baselines (once per cell)."""
+    names = sweep.settings.baselines if cell.baselines is None else cell.baselines
+    s = sweep.settings
+    return len(names) * _eval_s(cell, s.episodes_2d, s.episodes_3d, s.evaluate)

@@ -1,0 +1,168 @@
+"""mamtp experiment: the figures' sweep files and profiles, the smoke profile of one figure end
+to end through the command, --plot-only from a committed fixture, and bad input.
+
+The end-to-end test runs its Ray inside a network namespace of its own whose only interface is
+the loopback (as tests/app/test_sweep.py does); nothing else here starts Ray.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mamtp.cli import main
+from mamtp.experiments.spec import FIGURES, PROFILES, figure_sweep
+from mamtp.sweep.spec import Learner
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "experiments"
+SERIES = {"policy1", "policy2", "policy3", "policy3-sample", "policy3-no", "policy1-dao",
+          "policy3-dao", "matd3", "dao-matd3", "pursuit", "pn", "mamtp", "ppo"}
+METRICS = ("success_rate", "mean_steps_success", "collision_rate")
+
+
+def _netns_available() -> bool:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    return subprocess.run(["unshare", "-n", "true"], capture_output=True).returncode == 0
+
+
+needs_netns = pytest.mark.skipif(not _netns_available(),
+                                 reason="needs unshare -n (a private network namespace)")
+
+
+def in_loopback_netns(cmd: list[str]) -> list[str]:
+    """``cmd`` run in a new network namespace whose only interface is the loopback."""
+    return ["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *cmd]
+
+
+def check_figure_files(out: Path, name: str, profile: str, n_x: int) -> dict:
+    """The three files of a figure exist, the JSON has the issue's keys, the PNG is not blank."""
+    data = json.loads((out / f"{name}.json").read_text())
+    assert set(data) == {"figure", "profile", "seeds", "commit", "x", "series"}
+    assert data["figure"] == name and data["profile"] == profile
+    assert set(data["x"]) == {"field", "values"} and len(data["x"]["values"]) == n_x
+    metrics = (*METRICS, "return_per_pursuer") if name == "fig10" else METRICS
+    for series in data["series"]:
+        assert series["name"] in SERIES and series["sim"] in ("2d", "3d")
+        assert set(series) == {"name", "sim", *metrics}
+        for metric in metrics:
+            assert len(series[metric]["mean"]) == len(series[metric]["std"]) == n_x
+    assert "| series | sim |" in (out / f"{name}.md").read_text()
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(out / f"{name}.png").convert("L"), dtype=float)
+    assert pixels.shape[1] > 600 and pixels.var() > 100  # drawn, not a blank canvas
+    return data
+
+
+# ---- the figures' files and profiles (no Ray) ----
+def test_every_figure_resolves_under_every_profile_with_the_papers_settings():
+    for profile in PROFILES.values():
+        for figure in FIGURES.values():
+            sweep = figure_sweep(figure, profile)
+            names = {c.series for c in sweep.cells}
+            assert names <= SERIES and "mamtp" in names
+            for cell in sweep.cells:
+                shipped = cell.series == "mamtp"
+                assert cell.task.observe_rates == shipped and cell.train.pn_prior == shipped
+                if cell.learner is Learner.PPO:
+                    assert figure.name in ("fig9", "fig12") and cell.ppo.timesteps >= 1
+    fig8 = {c.id: c for c in figure_sweep(FIGURES["fig8"], PROFILES["paper"]).cells}
+    no, sample = fig8["policy3-no,n_pursuers=9,n_evaders=9"], fig8["policy3-sample,n_pursuers=9,n_evaders=9"]
+    assert (no.task.avoid_radius, no.task.apf_gamma) == (0.7, 0.5)
+    assert (sample.task.avoid_radius, sample.task.apf_gamma, sample.task.max_steps) == (0.5, 0.1, 1000)
+    assert no.train.episodes == 15000 and no.task.allocation == "policy3-no"
+    assert figure_sweep(FIGURES["fig10"], PROFILES["quick"]).to_dict() == \
+        figure_sweep(FIGURES["fig11"], PROFILES["quick"]).to_dict()  # one sweep for both
+
+
+def test_the_quick_profile_is_estimated_to_fit_six_hours_on_two_cores(tmp_path):
+    from mamtp.experiments.run import estimate, pending, plan
+
+    sweeps, _ = plan(list(FIGURES.values()), PROFILES["quick"], None)
+    units = pending(sweeps, tmp_path)
+    assert len(units) == sum(len(s.units()) for s in sweeps.values())
+    assert estimate(units) / 2 <= 6 * 3600
+
+
+# ---- the smoke profile of one figure, end to end through the command ----
+@needs_netns
+@pytest.mark.slow
+@pytest.mark.mujoco
+def test_the_smoke_profile_of_fig10_runs_draws_and_resumes(tmp_path, capsys):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mamtp.cli", "experiment", "fig10", "--profile", "smoke",
+           "--out", str(out), "--workers", "2"]
+    proc = subprocess.run(in_loopback_netns(cmd), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-800:]
+    assert "3 of 3 units to run" in proc.stderr and "core-minutes" in proc.stderr
+    data = check_figure_files(out, "fig10", "smoke", 2)
+    assert data["x"] == {"field": "episode", "values": [2, 4]} and data["seeds"] == [0]
+    pairs = {(s["name"], s["sim"]) for s in data["series"]}
+    assert pairs == {(n, sim) for n in ("matd3", "dao-matd3", "mamtp", "pursuit", "pn")
+                     for sim in ("2d", "3d")}
+    returns = data["series"][0]["return_per_pursuer"]["mean"]
+    assert len(returns[0]) == 3  # one mean per pursuer
+    folder = out / "sweeps" / "fig10_11"
+    assert json.loads((folder / "experiment.json").read_text())["profile"] == "smoke"
+    # fig11 is the same sweep: nothing runs again (and no Ray starts), its figure is drawn
+    assert main(["experiment", "fig11", "--profile", "smoke", "--out", str(out)]) == 0
+    assert "0 of 3 units to run" in capsys.readouterr().err
+    check_figure_files(out, "fig11", "smoke", 2)
+
+
+# ---- --plot-only from the committed fixture ----
+@pytest.mark.slow
+def test_plot_only_draws_from_the_committed_fixture(tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(FIXTURE, out)
+    assert main(["experiment", "fig9", "--plot-only", "--profile", "smoke", "--out", str(out)]) == 0
+    data = check_figure_files(out, "fig9", "smoke", 2)
+    assert data["x"] == {"field": "task.relative_speed", "values": [0.8, 1.2]}
+    assert data["seeds"] == [0, 1] and data["commit"]
+    by = {(s["name"], s["sim"]): s for s in data["series"]}
+    assert set(by) == {(n, sim) for n in ("policy1", "policy2", "policy3", "mamtp", "ppo",
+                                          "pursuit", "pn") for sim in ("2d", "3d")}
+    rows = [json.loads(line) for line in
+            (out / "sweeps" / "fig9" / "results.jsonl").read_text().splitlines()]
+    mine = [r["eval"]["2d"]["success_rate"] for r in rows if r["cell"] == "mamtp,relative_speed=0.8"]
+    assert by[("mamtp", "2d")]["success_rate"]["mean"][0] == pytest.approx(np.mean(mine))
+    assert by[("mamtp", "2d")]["success_rate"]["std"][0] == pytest.approx(np.std(mine))
+    assert by[("pursuit", "3d")]["success_rate"]["std"] == [0.0, 0.0]  # evaluated once per point
+    assert not (out / "sweeps" / "fig9" / "runs").exists()  # nothing was trained
+
+
+# ---- bad input: one line, exit code 2, before any work ----
+@pytest.mark.parametrize(("args", "needle"), [
+    (["fig13"], "invalid choice: 'fig13'"),
+    (["fig7", "--profile", "fast"], "invalid choice: 'fast'"),
+    (["fig7", "--seeds", "0,x"], "comma-separated non-negative integers"),
+    (["fig7", "--workers", "0"], "must be at least 1"),
+    (["fig9", "--plot-only"], "no results for fig9"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, needle):
+    code = main(["experiment", *args, "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and needle in err and "\n" not in err and "Traceback" not in err
+
+
+def test_an_out_that_is_a_file_is_refused(tmp_path, capsys):
+    path = tmp_path / "file"
+    path.write_text("")
+    assert main(["experiment", "fig7", "--profile", "smoke", "--out", str(path)]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_ppo_without_stable_baselines3_names_the_extra(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("mamtp.experiments.run.sb3_missing",
+                        lambda: "the PPO learner needs stable_baselines3: pip install -e .[sb3]")
+    assert main(["experiment", "fig9", "--profile", "smoke", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pip install -e .[sb3]" in err and "\n" not in err
+    assert not (tmp_path / "sweeps" / "fig9" / "results.jsonl").exists()  # nothing ran
