@@ -14,6 +14,7 @@ import math
 import os
 import pickle
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -106,6 +107,19 @@ def policy_payload(agent: MATD3, cfg: TrainConfig, task: TaskConfig, leader: int
         "episode": int(episode), "env_steps": int(env_steps), "seed": int(seed),
         "task": task.to_dict(), "train": cfg.to_dict(),
     }
+
+
+def averaged_policy(snapshots: Sequence[str | Path]) -> dict[str, Any]:
+    """A policy file's content whose actor weights are the mean of those of ``snapshots``
+    (policy files of one run, oldest first); the rest (leader, episode, ...) is the last's,
+    plus ``averaged_episodes``, the episodes of the policies averaged."""
+    files = [torch.load(p, weights_only=True) for p in snapshots]
+    if not files:
+        raise CheckpointError("no policy to average")
+    last = dict(files[-1])
+    last["actor"] = {k: torch.stack([f["actor"][k] for f in files]).mean(0) for k in last["actor"]}
+    last["averaged_episodes"] = [int(f["episode"]) for f in files]
+    return last
 
 
 @dataclass(frozen=True)

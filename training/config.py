@@ -104,6 +104,9 @@ class TrainConfig:
     #   (returns, DAO's leader pick and every metric keep the task's reward; 1 = the paper)
     critic_grad_clip: float = 0.0  # learner-only: each critic network's gradient is scaled to an
     #   L2 norm of at most this before its Adam step (0: no clipping, the paper)
+    average_last: float = 0.0  # learner-only: the final policy (policy.pt) is the mean of the
+    #   actor weights of every policy evaluated in the last this fraction of the run (weight
+    #   averaging of the kept snapshots, taken every eval_every episodes); 0: the last policy
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 
@@ -159,6 +162,7 @@ def _validate(c: TrainConfig) -> None:
     check(c, "residual_bound", lambda v: v >= 0, "must be >= 0 (0: unbounded)")
     check(c, "reward_scale", lambda v: v > 0, "must be positive (1: the task's reward)")
     check(c, "critic_grad_clip", lambda v: v >= 0, "must be >= 0 (0: no clipping)")
+    check(c, "average_last", lambda v: 0.0 <= v < 1.0, "must be in [0, 1) (0: the last policy)")
     if c.residual_bound > 0 and not c.pn_prior:
         _fail("residual_bound", c.residual_bound, "bounds a residual on the prior: set pn_prior "
               "(or residual_bound = 0)")

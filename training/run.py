@@ -39,7 +39,9 @@ from mamtp_mj.rules.events import Outcome
 from mamtp_mj.task import Obs, TaskConfig, task_from_dict
 from training.checkpoint import (
     TrainState,
+    averaged_policy,
     policy_payload,
+    read_policy,
     read_training,
     restore_training,
     save_atomic,
@@ -198,7 +200,7 @@ def train(
             raise
         finally:
             close_outputs(run)
-        summary = finish(run, progress)
+        summary = finish(run, progress, evaluate_fn)
         stop.check()  # a signal in the last step: the run is complete, and interrupted
         return summary
 
@@ -375,12 +377,16 @@ def log_scalars(writer: Any, row: dict[str, Any]) -> None:
     writer.flush()
 
 
-def finish(run: Run, report: bool = False) -> dict[str, Any]:
-    """Write the final ``policy.pt`` and ``run.json``; returns the summary (with the best and
-    the final evaluation); ``report`` prints them."""
+def finish(run: Run, report: bool = False, evaluate_fn: Callable[..., dict] | None = None
+           ) -> dict[str, Any]:
+    """Write the final ``policy.pt`` (with ``average_last``: the weight average, evaluated on
+    the run's evaluation episodes) and ``run.json``; returns the summary (with the best and
+    the final evaluation, and ``last_eval``, the last policy's, when averaging); ``report``
+    prints them."""
     st, cfg = run.state, run.cfg
     save_atomic(policy_payload(st.agent, cfg, run.task, st.leader, st.episode, st.env_steps,
                                run.seed), run.run_dir / "policy.pt")
+    averaged = average_final_policy(run, evaluate_fn or evaluate_2d)
     wall = run.wall()
     summary = {
         "seed": run.seed, "algo": str(cfg.algo), "episodes": st.episode,
@@ -390,11 +396,38 @@ def finish(run: Run, report: bool = False) -> dict[str, Any]:
         "best_eval": _eval_summary(run.best_eval), "final_eval": _eval_summary(run.final_eval),
         "threads": cfg.threads, "device": cfg.device,
     }
+    if averaged is not None:
+        summary["last_eval"], summary["final_eval"] = summary["final_eval"], averaged
     write_text_atomic(run.run_dir / "run.json", json.dumps(summary, indent=2, default=float))
     if report:
-        print(f"train: best evaluation {_eval_text(summary['best_eval'])}; final "
-              f"{_eval_text(summary['final_eval'])}", file=sys.stderr)
+        final = _eval_text(summary["final_eval"])
+        if averaged is not None:
+            eps = averaged["averaged_episodes"]
+            final += (f" (weights of the {len(eps)} policies of episodes {eps[0]} to {eps[-1]} "
+                      f"averaged; the last alone {_eval_text(summary['last_eval'])})")
+        print(f"train: best evaluation {_eval_text(summary['best_eval'])}; final {final}",
+              file=sys.stderr)
     return summary
+
+
+def average_final_policy(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str, Any] | None:
+    """With ``average_last``: ``policy.pt`` becomes the weight average of the snapshots of the
+    last ``average_last`` of the run's episodes (the last policy among them); returns its
+    evaluation (the run's evaluation episodes) with the episodes averaged. None without."""
+    st, cfg = run.state, run.cfg
+    if not cfg.average_last:
+        return None
+    since = (1.0 - cfg.average_last) * st.episode
+    snaps = sorted((run.run_dir / "snapshots").glob("policy_ep*.pt"))
+    chosen = [p for p in snaps if since <= int(p.stem.removeprefix("policy_ep")) <= st.episode]
+    payload = averaged_policy(chosen)
+    save_atomic(payload, run.run_dir / "policy.pt")
+    policy = read_policy(run.run_dir / "policy.pt")
+    res = evaluate_fn(run.task, actor_policy(policy.actor, policy.leader), cfg.eval_episodes,
+                      seed=cfg.eval_seed, num_envs=min(cfg.eval_episodes, 100))
+    return {"episode": int(st.episode), "success_rate": float(res["success_rate"]),
+            "mean_steps_success": res["mean_steps_success"],
+            "averaged_episodes": payload["averaged_episodes"]}
 
 
 # ---- opening a run: folder, config, state ----

@@ -95,7 +95,7 @@ def train_side_by_side(
                         stacks.release(k)
                         active.remove(k)
                         close_outputs(runs[k])
-                        summaries[k] = finish(runs[k], progress)
+                        summaries[k] = finish(runs[k], progress, evaluate_fn)
         except KeyboardInterrupt:
             if not stop.forced:
                 for k in active:

@@ -69,3 +69,35 @@ def test_reward_scale_changes_what_the_critics_see_not_the_returns(tmp_path: Pat
     assert len(rows[1.0][1]) == len(rows[0.01][1])
     for a, b in zip(rows[1.0][1], rows[0.01][1], strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("value", [1.0, -0.1, 1.5])
+def test_average_last_outside_0_1_is_refused(value: float) -> None:
+    with pytest.raises(TrainConfigError, match="average_last"):
+        TrainConfig(average_last=value)
+
+
+@pytest.mark.slow
+def test_average_last_writes_the_mean_of_the_late_snapshots(tmp_path: Path) -> None:
+    import json
+
+    from training.run import train
+
+    cfg = TrainConfig(episodes=12, batch_size=32, replay_size=300, hidden=(8,), num_envs=4,
+                      warmup_steps=64, updates_per_step=0.25, eval_every=4, eval_episodes=2,
+                      checkpoint_every=4, algo="matd3", average_last=0.5)
+    summary = train((TaskConfig(max_steps=20), cfg), tmp_path / "run", seed=0, progress=False)
+    run = tmp_path / "run"
+    # the last half of 12 episodes: the policies evaluated at episodes 8 and 12
+    assert summary["final_eval"]["averaged_episodes"] == [8, 12]
+    assert summary["last_eval"]["episode"] == 12
+    assert json.loads((run / "run.json").read_text())["final_eval"]["averaged_episodes"] == [8, 12]
+    snaps = [torch.load(run / "snapshots" / f"policy_ep{e:06d}.pt", weights_only=True)
+             for e in (8, 12)]
+    final = torch.load(run / "policy.pt", weights_only=True)
+    for key, value in final["actor"].items():
+        torch.testing.assert_close(value, (snaps[0]["actor"][key] + snaps[1]["actor"][key]) / 2)
+    assert final["episode"] == 12 and final["leader"] == snaps[1]["leader"]
+    from training.evaluate import load_policy
+
+    load_policy(run / "policy.pt", TaskConfig(max_steps=20))  # an ordinary policy file
