@@ -8,6 +8,7 @@ Markers (``pyproject.toml``): ``slow`` for tests of half a second or more (the i
 from __future__ import annotations
 
 import os
+import signal
 from importlib import resources
 from pathlib import Path
 
@@ -16,6 +17,12 @@ import pytest
 if not os.environ.get("MUJOCO_GL"):  # unset or empty
     os.environ["MUJOCO_GL"] = "egl"
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+# A suite started in the background by a non-interactive shell inherits SIGINT ignored, and
+# the trainer leaves an ignored signal ignored (as nohup wants): the tests of Ctrl-C would then
+# see nothing. They test the interactive case, so SIGINT gets Python's default handler here.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 MUJOCO_FOLDERS = ("sim3d", "models", "controllers")
 
