@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from loopback import in_loopback_netns, needs_netns
 
 from mamtp.cli import main
 from mamtp.experiments.spec import FIGURES, PROFILES, figure_sweep
@@ -26,19 +27,6 @@ SERIES = {"policy1", "policy2", "policy3", "policy3-sample", "policy3-no", "poli
 METRICS = ("success_rate", "mean_steps_success", "collision_rate")
 
 
-def _netns_available() -> bool:
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return False
-    return subprocess.run(["unshare", "-n", "true"], capture_output=True).returncode == 0
-
-
-needs_netns = pytest.mark.skipif(not _netns_available(),
-                                 reason="needs unshare -n (a private network namespace)")
-
-
-def in_loopback_netns(cmd: list[str]) -> list[str]:
-    """``cmd`` run in a new network namespace whose only interface is the loopback."""
-    return ["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *cmd]
 
 
 def check_figure_files(out: Path, name: str, profile: str, n_x: int) -> dict:

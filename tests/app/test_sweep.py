@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from loopback import in_loopback_netns, needs_netns
 
 from mamtp.cli import main
 from mamtp.sweep.records import read_rows
@@ -122,22 +123,7 @@ def test_the_evaluation_seed_must_not_be_the_one_that_picks_the_best_policy():
         build_sweep(raw)
 
 
-# ---- running: every Ray here lives in a network namespace of its own with only a loopback
-# interface, so nothing a test starts can be reached from outside this machine (Ray resolves
-# 127.0.0.1 to the machine's address and its servers listen on every interface) ----
-def _netns_available() -> bool:
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return False
-    return subprocess.run(["unshare", "-n", "true"], capture_output=True).returncode == 0
-
-
-needs_netns = pytest.mark.skipif(not _netns_available(),
-                                 reason="needs unshare -n (a private network namespace)")
-
-
-def in_loopback_netns(cmd: list[str]) -> list[str]:
-    """``cmd`` run in a new network namespace whose only interface is the loopback."""
-    return ["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *cmd]
+# ---- running: every Ray here in a loopback-only network namespace (loopback.py) ----
 
 
 def kill_namespace(ns_inode: str | None) -> None:
