@@ -85,6 +85,17 @@ def add_noise(a: np.ndarray, noise_std: float, rng: np.random.Generator | None =
     return a.astype(np.float32)
 
 
+def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, net: StackedMLP | None = None,
+                  clip: float = 0.0) -> None:
+    """One optimizer step on ``loss``; with ``clip`` > 0, each of ``net``'s networks' gradient
+    first scaled to an L2 norm of at most ``clip``."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if clip and net is not None:
+        net.clip_grad_norm_per_group_(clip)
+    opt.step()
+
+
 class MATD3:
     """All agents' actors, twin critics, targets and Adam optimizers; batched over agents."""
 
@@ -176,11 +187,7 @@ class MATD3:
         y = self.target(batch, noise)  # [n, B]
         q = self.critic(torch.cat([joint_obs, act], 1))[..., 0]  # [2n, B]
         critic_loss = ((q - torch.cat([y, y])) ** 2).mean(dim=1).sum()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        if c.critic_grad_clip:
-            self.critic.clip_grad_norm_per_group_(c.critic_grad_clip)
-        self.critic_opt.step()
+        gradient_step(self.critic_opt, critic_loss, self.critic, c.critic_grad_clip)
         self.updates += 1
         out = {"critic_loss": critic_loss.item()}
 
@@ -191,9 +198,7 @@ class MATD3:
             x = torch.cat([joint_obs.expand(n, -1, -1), joint_act], 2)
             q1 = self.critic(x, index=slice(0, n), detach=True)[..., 0]  # [n, B]
             actor_loss = -q1.mean(dim=1).sum()
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_opt.step()
+            gradient_step(self.actor_opt, actor_loss)
             self.actor_target.soft_update_from(self.actor, c.tau)
             self.critic_target.soft_update_from(self.critic, c.tau)
             out["actor_loss"] = actor_loss.item()
@@ -261,9 +266,7 @@ class LoopMATD3:
         critic_loss = sum(
             ((self.critic.forward_one(g, x)[:, 0] - ys[g % n]) ** 2).mean() for g in range(2 * n)
         )
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        gradient_step(self.critic_opt, critic_loss)
         self.updates += 1
         out = {"critic_loss": critic_loss.item()}
         if self.updates % c.policy_delay == 0:
@@ -273,9 +276,7 @@ class LoopMATD3:
                 a[:, i] = self.actor.forward_one(i, obs[:, i])[:, 0]
                 q1 = self.critic.forward_one(i, torch.cat([joint_obs, a], 1), detach=True)
                 actor_loss = actor_loss - q1.mean()
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_opt.step()
+            gradient_step(self.actor_opt, actor_loss)
             self.actor_target.soft_update_from(self.actor, c.tau)
             self.critic_target.soft_update_from(self.critic, c.tau)
             out["actor_loss"] = actor_loss.item()
@@ -428,11 +429,7 @@ class StackedMATD3:
                           q_next[:kn], q_next[kn:], c.gamma)
         q = self.critic(self._per_critic(torch.cat([joint_obs, act], 2)))[..., 0]
         critic_loss = ((q - torch.cat([y, y])) ** 2).mean(dim=1).sum()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        if c.critic_grad_clip:
-            self.critic.clip_grad_norm_per_group_(c.critic_grad_clip)
-        self.critic_opt.step()
+        gradient_step(self.critic_opt, critic_loss, self.critic, c.critic_grad_clip)
         self.updates += 1
         if self.updates % c.policy_delay == 0:
             pi = self.actor(obs.transpose(1, 2).reshape(kn, bsz, d))[..., 0].reshape(k, n, bsz)
@@ -440,9 +437,7 @@ class StackedMATD3:
             x = torch.cat([joint_obs[:, None].expand(k, n, bsz, -1), joint_act], 3)
             q1 = self.critic(x.reshape(kn, bsz, -1), index=slice(0, kn), detach=True)[..., 0]
             actor_loss = -q1.mean(dim=1).sum()
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_opt.step()
+            gradient_step(self.actor_opt, actor_loss)
             self.actor_target.soft_update_from(self.actor, c.tau)
             self.critic_target.soft_update_from(self.critic, c.tau)
 
