@@ -15,6 +15,7 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 
 class OutputError(ValueError):
@@ -81,3 +82,14 @@ def check_output_file(path: str | Path, what: str = "--out") -> Path:
         raise OutputError(f"{what} {str(path)!r} is a folder, not a file")
     check_output_dir(path.parent if str(path.parent) else ".", what=f"{what} {str(path)!r}: folder")
     return path
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int = 100) -> Path:
+    """Write a matplotlib figure to ``path`` atomically (the format from its suffix), then
+    close it. Returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    return Path(path)

@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from mamtp_mj.files import atomic_output
+from mamtp_mj.files import save_figure
 
 
 def read_metrics(path: str | Path) -> list[dict[str, float]]:
@@ -36,9 +36,7 @@ def _save(fig: Any, path: Path, handles: list, labels: list[str]) -> Path:
     fig.legend(handles, labels, loc="lower center", ncol=ncol, frameon=False, fontsize="small")
     rows = math.ceil(len(labels) / ncol)
     fig.tight_layout(rect=(0.0, 0.045 + 0.05 * rows, 1.0, 1.0))  # room for the legend below
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def plot_curves(metrics_path: str | Path, out_dir: str | Path, title: str = "") -> list[Path]:
@@ -65,7 +63,6 @@ def plot_curves(metrics_path: str | Path, out_dir: str | Path, title: str = "") 
     ax.set_title(title or "per-pursuer mean return")
     ax.grid(alpha=0.3)
     paths = [_save(fig, out / "returns.png", *ax.get_legend_handles_labels())]
-    plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 4.4))
     ax.plot(ep, [r["mean_steps_success"] for r in rows], label="mean steps (evaluation successes)",
@@ -84,5 +81,4 @@ def plot_curves(metrics_path: str | Path, out_dir: str | Path, title: str = "") 
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     paths.append(_save(fig, out / "steps.png", h1 + h2, l1 + l2))
-    plt.close(fig)
     return paths

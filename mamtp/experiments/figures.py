@@ -23,7 +23,7 @@ from typing import Any
 
 from mamtp.experiments.spec import Figure
 from mamtp.sweep.records import latest, read_rows
-from mamtp_mj.files import atomic_output, write_text_atomic
+from mamtp_mj.files import save_figure, write_text_atomic
 
 METRICS = ("success_rate", "mean_steps_success", "collision_rate")
 RETURN = "return_per_pursuer"
@@ -253,10 +253,7 @@ def draw_figure(figure: Figure, data: dict[str, Any], path: str | Path) -> Path:
     fig.legend(handles=handles, loc="outside right upper", fontsize=8)
     seeds = ", ".join(map(str, data["seeds"])) or "none"
     fig.suptitle(f"{figure.title} (profile {data['profile']}, seeds {seeds})", fontsize=10)
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=100)
 
 
 def write_figure(figure: Figure, folder: str | Path, out: str | Path, meta: dict[str, Any],

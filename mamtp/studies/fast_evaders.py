@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from mamtp_mj.evaluation.episodes import nan_to_none, run_episodes_2d, summarize
-from mamtp_mj.files import atomic_output, check_output_dir, write_text_atomic
+from mamtp_mj.files import check_output_dir, save_figure, write_text_atomic
 from mamtp_mj.task import TaskConfig
 
 SPEEDS = tuple(round(1.0 + 0.05 * k, 2) for k in range(11))  # evader speed / pursuer speed
@@ -147,10 +147,7 @@ def plot(result: dict[str, Any], path: str | Path) -> Path:
     fig.suptitle(f"Faster evaders, 2D, {result['episodes']} episodes per point, "
                  f"evaluation seed {result['seed']}")
     fig.tight_layout()
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=110)
 
 
 def write(result: dict[str, Any], out: Path) -> list[Path]:

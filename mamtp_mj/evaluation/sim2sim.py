@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from mamtp_mj.evaluation.episodes import evaluate_2d, nan_to_none
-from mamtp_mj.files import atomic_output, write_text_atomic
+from mamtp_mj.files import save_figure, write_text_atomic
 from mamtp_mj.task import TaskConfig
 
 COMPARED = ("success_rate", "mean_steps_success", "collision_rate", "timeout_rate", "crash_rate")
@@ -73,7 +73,4 @@ def bar_chart(result: dict[str, Any], path: str | Path) -> Path:
     fig.suptitle(f"sim-to-sim, {result['episodes']} episodes, seed {result['seed']}, "
                  f"{result['sensors']} sensors")
     fig.tight_layout()
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=110)
