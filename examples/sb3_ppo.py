@@ -44,6 +44,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--timesteps", type=int, default=200_000,
                    help="PPO training timesteps, counted per pursuer (default 200000)")
+    p.add_argument("--wall-s", type=float, default=None,
+                   help="stop training after this many seconds of wall time, or at --timesteps, "
+                   "whichever comes first (default: no wall-time limit)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     p.add_argument("--envs", type=int, default=4, help="environment copies stepped together (default 4)")
     p.add_argument("--eval-episodes", type=int, default=500, help="evaluation episodes (default 500)")
@@ -58,7 +61,24 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="directory to save the SB3 model (ppo_shared.zip) "
                    "and the summary (summary.json) in")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (0, 1)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.wall_s is not None and not args.wall_s > 0:
+        p.error(f"--wall-s {args.wall_s}: must be a positive number of seconds")
+    return args
+
+
+def wall_time_limit(seconds: float | None):
+    """An SB3 callback that ends ``learn`` once ``seconds`` of wall time have passed (None: never)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class WallTimeLimit(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.deadline = time.perf_counter() + seconds if seconds is not None else None
+
+        def _on_step(self) -> bool:
+            return self.deadline is None or time.perf_counter() < self.deadline
+
+    return WallTimeLimit()
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -76,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     model = PPO("MlpPolicy", vec, n_steps=args.n_steps, batch_size=args.batch_size, seed=args.seed,
                 device="cpu", verbose=args.verbose)
     start = time.perf_counter()
-    model.learn(total_timesteps=args.timesteps)
+    model.learn(total_timesteps=args.timesteps, callback=wall_time_limit(args.wall_s))
     train_wall = time.perf_counter() - start
     vec.close()
     start = time.perf_counter()
@@ -87,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "timesteps": int(model.num_timesteps),
         "train_wall_s": round(train_wall, 1),
         "eval_wall_s": round(eval_wall, 1),
+        "wall_limit_s": args.wall_s,
         "seed": args.seed, "envs": args.envs, "eval_seed": args.eval_seed,
         "relative_speed": task.relative_speed,
     })

@@ -87,8 +87,9 @@ def _add_policy_args(p: argparse.ArgumentParser) -> None:
                         "'pn' = proportional navigation, 'encircle' = the cooperative "
                         "encirclement for faster evaders (both turn observe_rates on)")
     g.add_argument("--checkpoint", metavar="PATH", default=None,
-                   help="a trained policy: policy.pt, a run's checkpoint.pt, or a run folder "
-                        "(none: the shipped 3v3 DAO-MATD3 policy)")
+                   help="a trained policy: a shipped one by name ('default': the shipped 3v3 "
+                        "DAO-MATD3 policy, 'fast': the fast-evader policy), policy.pt, a run's "
+                        "checkpoint.pt, or a run folder (none: 'default')")
 
 
 def _add_sensor_arg(p: argparse.ArgumentParser) -> None:
@@ -110,16 +111,19 @@ def resolve_policy(policy: str | None, checkpoint: str | None, task_source: str 
         return scripted, task, SCRIPTED[policy]
     import torch
 
-    from training.evaluate import checkpoint_info, load_policy, shipped_policy_path
+    from training.evaluate import SHIPPED_POLICIES, checkpoint_info, checkpoint_path, load_policy
 
     torch.set_num_threads(1)  # small actors: one thread is fastest, and workers fork safely
-    path = checkpoint or shipped_policy_path()
+    path = checkpoint_path(checkpoint)
     if task_source is None:
         trained = checkpoint_info(path).get("task", {})
         task = task_from_dict({**trained, **parse_overrides(overrides)}, source=str(path))
     else:
         task = load_task(task_source, overrides)
-    name = "shipped policy" if checkpoint is None else f"checkpoint {checkpoint}"
+    if checkpoint is None or checkpoint in SHIPPED_POLICIES:
+        name = "shipped policy" + ("" if checkpoint in (None, "default") else f" {checkpoint!r}")
+    else:
+        name = f"checkpoint {checkpoint}"
     return load_policy(path, task), task, name
 
 

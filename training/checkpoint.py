@@ -24,6 +24,7 @@ import torch
 
 from mamtp_mj.files import atomic_output
 from training.networks import StackedMLP, flat_skip, skip_pairs
+from training.priors import prior_from_file
 
 if TYPE_CHECKING:
     from mamtp_mj.task import TaskConfig
@@ -103,6 +104,7 @@ def policy_payload(agent: MATD3, cfg: TrainConfig, task: TaskConfig, leader: int
         "hidden": list(cfg.hidden), "leader": -1 if leader is None else int(leader),
         "actor_skip": flat_skip(skip_pairs(agent.actor_skip)),
         "actor_residual_bound": agent.actor.residual_bound,
+        "actor_prior": "" if agent.actor_prior is None else agent.actor_prior.name,
         "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
         "episode": int(episode), "env_steps": int(env_steps), "seed": int(seed),
         "task": task.to_dict(), "train": cfg.to_dict(),
@@ -153,10 +155,11 @@ def read_policy(path: str | Path) -> PolicyFile:
         leader = int(data["leader"])
         skip = [float(v) for v in data.get("actor_skip") or []]
         bound = float(data.get("actor_residual_bound", 0.0))  # files older than the bound: 0
-        actor = StackedMLP(n, [obs_dim, *hidden, 1], out_tanh=True, skip=skip,
-                           residual_bound=bound)
-        actor.load_state_dict(data["actor"])
         trained = data.get("task") if isinstance(data.get("task"), dict) else {}
+        prior = prior_from_file(str(data.get("actor_prior", "")), trained)  # older files: ""
+        actor = StackedMLP(n, [obs_dim, *hidden, 1], out_tanh=True, skip=skip,
+                           residual_bound=bound, prior=prior)
+        actor.load_state_dict(data["actor"])
     except (KeyError, TypeError, RuntimeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {str(p)!r} is incomplete or damaged ({exc!s:.80})")\
             from None

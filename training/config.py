@@ -35,6 +35,23 @@ class Algo(StrEnum):
 
 ALGOS = tuple(a.value for a in Algo)
 
+
+class LrSchedule(StrEnum):
+    """How the actors' and critics' learning rates move over a run (learner-only)."""
+
+    CONSTANT = "constant"  # actor_lr and critic_lr throughout (the paper)
+    LINEAR = "linear"  # times 1 - floor(20 e / episodes) / 20 after e episodes: 1, 0.95 ... 0.05
+
+
+class FinalLeader(StrEnum):
+    """Which actor leads in a DAO run's final policy (learner-only)."""
+
+    LAST = "last"  # the last leader Algorithm 1 picked (by the pursuers' recent returns)
+    EVALUATED = "evaluated"  # each actor evaluated as leader on the run's evaluation episodes
+
+
+LR_STEPS = 20  # the linear schedule's steps (of 5 % of the episodes each)
+
 # Options removed from TrainConfig after their trials (docs/training.md, "Tried and dropped"),
 # each with its "off" value. A run's config.toml (and a checkpoint's "train" dict) written before
 # the removal holds them at these values: read_run_config drops them there; anywhere else (a
@@ -87,6 +104,9 @@ class TrainConfig:
     pn_gain: float = PN_GAIN  # N of the pn_prior: turn per step = N x the LOS change per step
     #   (the scripted PN pursuer's gains, mamtp_mj.evaluation.scripted)
     pn_pursuit_gain: float = PN_PURSUIT_GAIN  # pure-pursuit share of the pn_prior (alpha_iT / w_max)
+    encircle_prior: bool = False  # beyond the paper: actor = tanh(residual + atanh(a_enc(o))),
+    #   a_enc the scripted encircle pursuer's action (training.priors; needs observe_rates; the
+    #   MLP's output layer starts at zero, so an untrained actor flies encircle)
     residual_bound: float = 0.0  # with the prior: the MLP's part of the actor's pre-activation is
     #   residual_bound * tanh(MLP(o)), so the actor stays within reach of its prior (0: unbounded)
     turn_penalty: float = 0.0  # training-only reward shaping: minus this times the squared
@@ -107,6 +127,11 @@ class TrainConfig:
     average_last: float = 0.0  # learner-only: the final policy (policy.pt) is the mean of the
     #   actor weights of every policy evaluated in the last this fraction of the run (weight
     #   averaging of the kept snapshots, taken every eval_every episodes); 0: the last policy
+    lr_schedule: LrSchedule = LrSchedule.CONSTANT  # learner-only: "constant" (the paper) or
+    #   "linear": both learning rates fall in 20 equal steps of the run's episodes to 5 % of theirs
+    final_leader: FinalLeader = FinalLeader.LAST  # learner-only, DAO: "last" (Algorithm 1's last
+    #   pick) or "evaluated": the final policy's leader is the actor with the highest success as
+    #   every pursuer's leader on the run's evaluation episodes
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 
@@ -119,10 +144,20 @@ class TrainConfig:
         refuses a ``pn_prior`` on a task without ``observe_rates`` (one-line error)."""
         if self.pn_prior and not task.observe_rates:
             _fail("pn_prior", self.pn_prior, "needs the task's observe_rates = true (the LOS rate)")
+        if self.encircle_prior and not task.observe_rates:
+            _fail("encircle_prior", self.encircle_prior,
+                  "needs the task's observe_rates = true (the target's motion)")
         if self.replay_size:
             return self
         size = 200_000 if task.n_pursuers > LARGE_TEAM else 100_000
         return dataclasses.replace(self, replay_size=size)
+
+    def lr_factor(self, episode: int) -> float:
+        """The learning rates' multiplier after ``episode`` finished episodes (:class:`LrSchedule`)."""
+        if self.lr_schedule == LrSchedule.CONSTANT:
+            return 1.0
+        step = min(LR_STEPS - 1, LR_STEPS * episode // self.episodes)
+        return 1.0 - step / LR_STEPS
 
     def replace(self, **changes: Any) -> TrainConfig:
         """A validated copy with some fields changed."""
@@ -163,9 +198,13 @@ def _validate(c: TrainConfig) -> None:
     check(c, "reward_scale", lambda v: v > 0, "must be positive (1: the task's reward)")
     check(c, "critic_grad_clip", lambda v: v >= 0, "must be >= 0 (0: no clipping)")
     check(c, "average_last", lambda v: 0.0 <= v < 1.0, "must be in [0, 1) (0: the last policy)")
-    if c.residual_bound > 0 and not c.pn_prior:
+    if c.final_leader == FinalLeader.EVALUATED and c.algo != Algo.DAO_MATD3:
+        _fail("final_leader", c.final_leader, "picks DAO's leader: needs algo = 'dao-matd3'")
+    if c.pn_prior and c.encircle_prior:
+        _fail("encircle_prior", c.encircle_prior, "is one prior and pn_prior another: set one")
+    if c.residual_bound > 0 and not (c.pn_prior or c.encircle_prior):
         _fail("residual_bound", c.residual_bound, "bounds a residual on the prior: set pn_prior "
-              "(or residual_bound = 0)")
+              "or encircle_prior (or residual_bound = 0)")
     for name in ("pn_gain", "pn_pursuit_gain"):
         default = TRAIN_TABLE.defaults[name]
         check(c, name, lambda v: v >= 0, "must be >= 0")

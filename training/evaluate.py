@@ -16,9 +16,24 @@ from training.networks import StackedMLP
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
-def shipped_policy_path() -> Path:
-    """The shipped 3v3 POLICY3 + DAO-MATD3 policy (``training/shipped/policy.pt``)."""
-    return Path(__file__).resolve().parent / "shipped" / "policy.pt"
+SHIPPED_DIR = Path(__file__).resolve().parent / "shipped"
+# the shipped policies by name (``--checkpoint NAME``): the default 3v3 policy, and the
+# fast-evader policy (beyond the paper, docs/fast_evaders.md)
+SHIPPED_POLICIES = {"default": SHIPPED_DIR / "policy.pt", "fast": SHIPPED_DIR / "fast" / "policy.pt"}
+
+
+def shipped_policy_path(name: str = "default") -> Path:
+    """A shipped policy file by name (:data:`SHIPPED_POLICIES`; "default": the 3v3 POLICY3 +
+    DAO-MATD3 policy, ``training/shipped/policy.pt``)."""
+    return SHIPPED_POLICIES[name]
+
+
+def checkpoint_path(checkpoint: str | None) -> Path:
+    """What ``--checkpoint`` names: a shipped policy's name (none: "default"), else a path
+    (a local folder called like a shipped policy is reached as ``./NAME``)."""
+    if checkpoint is None or checkpoint in SHIPPED_POLICIES:
+        return shipped_policy_path(checkpoint or "default")
+    return Path(checkpoint)
 
 
 def actor_policy(actor: StackedMLP, leader: int | None) -> Policy:

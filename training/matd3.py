@@ -34,7 +34,7 @@ import torch
 
 from mamtp_mj.task import Obs, TaskConfig
 from training.config import TrainConfig
-from training.networks import LoopMLP, StackedMLP, flat_skip
+from training.networks import LoopMLP, Prior, StackedMLP, flat_skip
 from training.replay import Batch
 
 
@@ -85,6 +85,14 @@ def add_noise(a: np.ndarray, noise_std: float, rng: np.random.Generator | None =
     return a.astype(np.float32)
 
 
+def set_lr_factor(agent: MATD3 | StackedMATD3, factor: float) -> None:
+    """Set the learning rates of ``agent``'s Adams to its config's ``actor_lr`` and
+    ``critic_lr`` times ``factor`` (the config's ``lr_schedule``, TrainConfig.lr_factor)."""
+    for opt, lr in ((agent.actor_opt, agent.cfg.actor_lr), (agent.critic_opt, agent.cfg.critic_lr)):
+        for group in opt.param_groups:
+            group["lr"] = lr * factor
+
+
 def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, net: StackedMLP | None = None,
                   clip: float = 0.0) -> None:
     """One optimizer step on ``loss``; with ``clip`` > 0, each of ``net``'s networks' gradient
@@ -106,6 +114,7 @@ class MATD3:
         cfg: TrainConfig,
         seed: int = 0,
         actor_skip: Sequence[float] | None = None,
+        actor_prior: Prior | None = None,
     ) -> None:
         self.n, self.obs_dim, self.cfg = n_agents, obs_dim, cfg
         self.device = torch.device(cfg.device)
@@ -113,16 +122,18 @@ class MATD3:
         joint = n_agents * obs_dim + n_agents
         hidden = list(cfg.hidden)
         self.actor_skip = actor_skip  # fixed skip of the actors (the config's prior), flat pairs
+        self.actor_prior = actor_prior  # fixed scripted prior of the actors (training.priors)
         bound = cfg.residual_bound
         self.actor = StackedMLP(n_agents, [obs_dim, *hidden, 1], out_tanh=True,
-                                generator=self.gen, skip=actor_skip, residual_bound=bound)
-        if actor_skip:  # with a prior, an untrained actor is exactly the prior (a residual)
+                                generator=self.gen, skip=actor_skip, residual_bound=bound,
+                                prior=actor_prior)
+        if actor_skip or actor_prior:  # with a prior, an untrained actor is the prior (a residual)
             with torch.no_grad():
                 self.actor.weights[-1].zero_()
                 self.actor.biases[-1].zero_()
         self.critic = StackedMLP(2 * n_agents, [joint, *hidden, 1], generator=self.gen)
         self.actor_target = StackedMLP(n_agents, [obs_dim, *hidden, 1], out_tanh=True,
-                                       skip=actor_skip, residual_bound=bound)
+                                       skip=actor_skip, residual_bound=bound, prior=actor_prior)
         self.critic_target = StackedMLP(2 * n_agents, [joint, *hidden, 1])
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
@@ -314,7 +325,7 @@ class StackedMATD3:
             groups = kn if name.startswith("actor") else 2 * kn
             stacked = StackedMLP(groups, net.sizes, out_tanh=net.out_tanh,
                                  generator=torch.Generator(), skip=flat_skip(net.skip),
-                                 residual_bound=net.residual_bound).to(self.device)
+                                 residual_bound=net.residual_bound, prior=net.prior).to(self.device)
             with torch.no_grad():
                 for mine, *theirs in zip(stacked.parameters(),
                                          *(getattr(a, name).parameters() for a in agents),

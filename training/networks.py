@@ -10,7 +10,7 @@ the per-agent-loop reference (tests) and the batching benchmark.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
@@ -30,17 +30,20 @@ def flat_skip(pairs: tuple[tuple[int, float], ...] | None) -> list[float]:
     return [] if pairs is None else [v for pair in pairs for v in pair]
 
 
+Prior = Callable[[torch.Tensor], torch.Tensor]  # inputs [..., in] -> a fixed pre-activation [..., 1]
+
+
 def add_skip(h: torch.Tensor, x: torch.Tensor, pairs: tuple[tuple[int, float], ...] | None,
-             residual_bound: float = 0.0) -> torch.Tensor:
-    """``h + sum of gain * x[..., index]`` over the skip pairs (h unchanged without any);
-    with ``residual_bound`` > 0 the MLP's part is ``residual_bound * tanh(h)``."""
-    if pairs is None:
+             residual_bound: float = 0.0, prior: Prior | None = None) -> torch.Tensor:
+    """``h + sum of gain * x[..., index]`` over the skip pairs, plus ``prior(x)`` (h unchanged
+    without either); with ``residual_bound`` > 0 the MLP's part is ``residual_bound * tanh(h)``."""
+    if pairs is None and prior is None:
         return h
     if residual_bound > 0:
         h = residual_bound * torch.tanh(h)
-    for index, gain in pairs:
+    for index, gain in pairs or ():
         h = h + gain * x[..., index : index + 1]
-    return h
+    return h if prior is None else h + prior(x)
 
 
 class StackedMLP(nn.Module):
@@ -54,9 +57,11 @@ class StackedMLP(nn.Module):
         generator: torch.Generator | None = None,
         skip: Sequence[float] | None = None,
         residual_bound: float = 0.0,
+        prior: Prior | None = None,
     ) -> None:
         super().__init__()
         self.groups = groups
+        self.prior = prior  # fixed (no weights) pre-activation added to the output: x -> [..., 1]
         # with a skip: > 0 bounds the MLP's part of the pre-activation to +-residual_bound
         # (bound * tanh(MLP)); 0 leaves it unbounded
         self.residual_bound = float(residual_bound)
@@ -107,7 +112,7 @@ class StackedMLP(nn.Module):
             h = torch.baddbmm(bs[0], x, ws[0])
         for w, b in zip(ws[1:], bs[1:], strict=True):
             h = torch.baddbmm(b, torch.relu_(h), w)
-        h = add_skip(h, x, self.skip, self.residual_bound)
+        h = add_skip(h, x, self.skip, self.residual_bound, self.prior)
         return torch.tanh(h) if self.out_tanh else h
 
     @torch.no_grad()
@@ -138,6 +143,7 @@ class LoopMLP(nn.Module):
         self.out_tanh = stacked.out_tanh
         self.skip = stacked.skip
         self.residual_bound = stacked.residual_bound
+        self.prior = stacked.prior
         self.nets = nn.ModuleList()
         for g in range(stacked.groups):
             layers = nn.ModuleList()
@@ -158,7 +164,7 @@ class LoopMLP(nn.Module):
             h = nn.functional.linear(h, w, b)
             if k < len(layers) - 1:
                 h = torch.relu(h)
-        h = add_skip(h, x, self.skip, self.residual_bound)
+        h = add_skip(h, x, self.skip, self.residual_bound, self.prior)
         return torch.tanh(h) if self.out_tanh else h
 
     @torch.no_grad()

@@ -47,10 +47,11 @@ from training.checkpoint import (
     save_atomic,
     save_training,
 )
-from training.config import TrainConfig, config_to_toml, load_config, read_run_config
+from training.config import FinalLeader, TrainConfig, config_to_toml, load_config, read_run_config
 from training.evaluate import actor_policy
-from training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader
+from training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader, set_lr_factor
 from training.plots import plot_curves
+from training.priors import actor_prior
 from training.replay import ReplayBuffer
 
 Config = str | Path | dict | tuple[TaskConfig, TrainConfig]
@@ -283,6 +284,7 @@ def updates_due(run: Run) -> int:
 def learn(run: Run) -> None:
     """The gradient steps owed (:func:`updates_due`), each on a fresh replay sample."""
     st, cfg = run.state, run.cfg
+    set_lr_factor(st.agent, cfg.lr_factor(st.episode))
     for _ in range(updates_due(run)):
         st.agent.update(st.buffer.sample(cfg.batch_size, run.sample_gen))
 
@@ -398,13 +400,18 @@ def finish(run: Run, report: bool = False, evaluate_fn: Callable[..., dict] | No
     }
     if averaged is not None:
         summary["last_eval"], summary["final_eval"] = summary["final_eval"], averaged
+        summary["leader"] = read_policy(run.run_dir / "policy.pt").leader
+        summary["leader"] = -1 if summary["leader"] is None else summary["leader"]
     write_text_atomic(run.run_dir / "run.json", json.dumps(summary, indent=2, default=float))
     if report:
         final = _eval_text(summary["final_eval"])
         if averaged is not None:
-            eps = averaged["averaged_episodes"]
-            final += (f" (weights of the {len(eps)} policies of episodes {eps[0]} to {eps[-1]} "
-                      f"averaged; the last alone {_eval_text(summary['last_eval'])})")
+            eps = averaged.get("averaged_episodes")
+            how = (f"weights of the {len(eps)} policies of episodes {eps[0]} to {eps[-1]} "
+                   "averaged; " if eps else "")
+            if "leader_success" in averaged:
+                how += f"leader {summary['leader']} picked on evaluation; "
+            final += f" ({how}the last alone {_eval_text(summary['last_eval'])})"
         print(f"train: best evaluation {_eval_text(summary['best_eval'])}; final {final}",
               file=sys.stderr)
     return summary
@@ -412,22 +419,48 @@ def finish(run: Run, report: bool = False, evaluate_fn: Callable[..., dict] | No
 
 def average_final_policy(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str, Any] | None:
     """With ``average_last``: ``policy.pt`` becomes the weight average of the snapshots of the
-    last ``average_last`` of the run's episodes (the last policy among them); returns its
-    evaluation (the run's evaluation episodes) with the episodes averaged. None without."""
+    last ``average_last`` of the run's episodes (the last policy among them); with
+    ``final_leader = "evaluated"`` (DAO) its leader becomes the actor that does best as leader
+    (:func:`pick_final_leader`). Returns the final policy's evaluation (the run's evaluation
+    episodes) with the episodes averaged and the leaders' evaluations; None with neither."""
     st, cfg = run.state, run.cfg
-    if not cfg.average_last:
+    picks = cfg.final_leader == FinalLeader.EVALUATED
+    if not cfg.average_last and not picks:
         return None
-    since = (1.0 - cfg.average_last) * st.episode
-    snaps = sorted((run.run_dir / "snapshots").glob("policy_ep*.pt"))
-    chosen = [p for p in snaps if since <= int(p.stem.removeprefix("policy_ep")) <= st.episode]
-    payload = averaged_policy(chosen)
-    save_atomic(payload, run.run_dir / "policy.pt")
-    policy = read_policy(run.run_dir / "policy.pt")
+    path = run.run_dir / "policy.pt"
+    if cfg.average_last:
+        since = (1.0 - cfg.average_last) * st.episode
+        snaps = sorted((run.run_dir / "snapshots").glob("policy_ep*.pt"))
+        chosen = [p for p in snaps if since <= int(p.stem.removeprefix("policy_ep")) <= st.episode]
+        save_atomic(averaged_policy(chosen), path)
+    payload = torch.load(path, weights_only=True)
+    out: dict[str, Any] = {"episode": int(st.episode)}
+    if picks:
+        payload["leader"], out["leader_success"] = pick_final_leader(run, path, evaluate_fn)
+        save_atomic(payload, path)
+    policy = read_policy(path)
     res = evaluate_fn(run.task, actor_policy(policy.actor, policy.leader), cfg.eval_episodes,
                       seed=cfg.eval_seed, num_envs=min(cfg.eval_episodes, 100))
-    return {"episode": int(st.episode), "success_rate": float(res["success_rate"]),
-            "mean_steps_success": res["mean_steps_success"],
-            "averaged_episodes": payload["averaged_episodes"]}
+    out.update(success_rate=float(res["success_rate"]), mean_steps_success=res["mean_steps_success"])
+    if "averaged_episodes" in payload:
+        out["averaged_episodes"] = payload["averaged_episodes"]
+    return out
+
+
+def pick_final_leader(run: Run, path: Path, evaluate_fn: Callable[..., dict]
+                      ) -> tuple[int, list[float]]:
+    """The actor of policy file ``path`` with the highest success as every pursuer's leader on
+    the run's evaluation episodes (ties: fewer mean steps, then the lower index), and each
+    actor's success as leader."""
+    cfg, actor = run.cfg, read_policy(path).actor
+    scores = []
+    for m in range(actor.groups):
+        res = evaluate_fn(run.task, actor_policy(actor, m), cfg.eval_episodes, seed=cfg.eval_seed,
+                          num_envs=min(cfg.eval_episodes, 100))
+        steps = res["mean_steps_success"]
+        scores.append((float(res["success_rate"]), -(steps if steps is not None else math.inf), -m))
+    best = max(scores)
+    return -best[2], [s[0] for s in scores]
 
 
 # ---- opening a run: folder, config, state ----
@@ -467,7 +500,8 @@ def open_run(config: Config | None, out_dir: str | Path | None, seed: int,
     n = task.n_pursuers
     state = TrainState(
         agent=MATD3(n, task.obs_dim, cfg, seed=_seed_int(seed, 1),
-                    actor_skip=actor_prior_skip(cfg, task)),
+                    actor_skip=actor_prior_skip(cfg, task),
+                    actor_prior=actor_prior(cfg.encircle_prior, task)),
         buffer=ReplayBuffer(cfg.replay_size, n, task.obs_dim, device=cfg.device),
         recent_returns=deque(maxlen=max(cfg.dao_epsilon, cfg.eval_every)),
         recent_steps=deque(maxlen=cfg.eval_every), recent_success=deque(maxlen=cfg.eval_every))

@@ -28,7 +28,7 @@ from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.sim2d.pursuit2d import env_generators
 from training.checkpoint import checkpoint_info
 from training.config import read_run_config
-from training.matd3 import StackedMATD3
+from training.matd3 import StackedMATD3, set_lr_factor
 from training.run import (
     Config,
     Run,
@@ -217,20 +217,23 @@ def _mean_actions(runs: list[Run], acting: list[int], stacks: _Stacks, obs_k: np
 
 def _learn(runs: list[Run], active: list[int], stacks: _Stacks) -> None:
     """``learn`` of every active learner: those in lockstep (same update count, same updates
-    owed) in one stack, a learner alone on its own :class:`MATD3`."""
-    groups: dict[tuple[int, int], list[int]] = {}
+    owed, same learning rates) in one stack, a learner alone on its own :class:`MATD3`."""
+    groups: dict[tuple[int, int, float], list[int]] = {}
     for k in active:
         due = updates_due(runs[k])
         if due:
-            groups.setdefault((stacks.updates(k), due), []).append(k)
+            factor = runs[k].cfg.lr_factor(runs[k].state.episode)
+            groups.setdefault((stacks.updates(k), due, factor), []).append(k)
     bsz = runs[0].cfg.batch_size
-    for (_, due), members in groups.items():
+    for (_, due, factor), members in groups.items():
         if len(members) == 1:
             stacks.release(members[0])
             st, gen = runs[members[0]].state, runs[members[0]].sample_gen
+            set_lr_factor(st.agent, factor)
             for _ in range(due):
                 st.agent.update(st.buffer.sample(bsz, gen))
             continue
         stack = stacks.stack(members)
+        set_lr_factor(stack, factor)
         for _ in range(due):
             stack.update([runs[k].state.buffer.sample(bsz, runs[k].sample_gen) for k in members])

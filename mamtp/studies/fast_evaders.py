@@ -2,13 +2,14 @@
 successes against the relative speed, 1.0 to 1.5 in steps of 0.05, one series per policy.
 
     python -m mamtp.studies.fast_evaders [--episodes 500] [--seed 0] [--out results/fast_evaders]
-        [--policies shipped,pn,pursuit,encircle,encircle-focus] [--checkpoint NAME=PATH ...]
+        [--policies fast,shipped,pn,pursuit,encircle,encircle-focus] [--checkpoint NAME=PATH ...]
         [--set FIELD=VALUE ...]
 
 Every series flies the same episodes (evaluation seed ``--seed``; the encircle gains were tuned
 on seeds 100 to 102, never on an evaluation seed) on the 2D model. The scripted policies fly
 the default 3v3 repulsive POLICY3 task (``encircle-focus``: with the ``focus`` allocation, beyond
-the paper), the shipped policy and every ``--checkpoint`` their own task; ``--set`` changes
+the paper), the shipped policies (``fast``: the fast-evader policy, beyond the paper) and
+every ``--checkpoint`` their own task; ``--set`` changes
 every task, and the study sets ``relative_speed``. Writes ``curve.png`` (success panel, steps
 panel), ``curve.md`` (the table) and ``curve.json`` (every number) under ``--out``, atomically.
 """
@@ -31,8 +32,8 @@ from mamtp_mj.files import check_output_dir, save_figure, write_text_atomic
 from mamtp_mj.task import TaskConfig
 
 SPEEDS = tuple(round(1.0 + 0.05 * k, 2) for k in range(11))  # evader speed / pursuer speed
-DEFAULT_POLICIES = ("shipped", "pn", "pursuit", "encircle", "encircle-focus")
-BEYOND_PAPER = ("encircle", "encircle-focus")  # drawn dashed: not the paper's series
+DEFAULT_POLICIES = ("fast", "shipped", "pn", "pursuit", "encircle", "encircle-focus")
+BEYOND_PAPER = ("fast", "encircle", "encircle-focus")  # drawn dashed: not the paper's series
 KEPT = ("success_rate", "mean_steps_success", "collision_rate", "timeout_rate")
 
 
@@ -57,6 +58,8 @@ def named_series(name: str) -> Series:
     """The series of a ``--policies`` name (ValueError for an unknown one)."""
     if name == "shipped":
         return Series("shipped", None, None)
+    if name == "fast":  # the shipped fast-evader policy, on its own task (focus)
+        return Series("fast", None, "fast")
     if name in ("pn", "pursuit", "encircle"):
         return Series(name, name, None)
     if name == "encircle-focus":

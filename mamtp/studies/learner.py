@@ -6,7 +6,8 @@ their final and best policies on one set of evaluation episodes (docs/training.m
         --seeds 10,11,12 [--set train.FIELD=VALUE]... [--set task.FIELD=VALUE]... \
         [--episodes N] [--eval-episodes 500] [--eval-seed 7]
 
-Writes ``OUT/seed<k>/`` (the run folders) and ``OUT/summary.json``: per seed the best and the
+Writes ``OUT/seed<k>/`` (the run folders), ``OUT/band.png`` (the seeds' learning curves) and
+``OUT/summary.json``: per seed the best and the
 final evaluation during training (the trainer's own, ``train.eval_seed``), the final and the
 best policy on ``--eval-episodes`` episodes of ``--eval-seed`` (another seed), and over the
 seeds: the gap best - final, and the spread of the learning curves over the last half of
@@ -69,6 +70,34 @@ def band(dirs: list[Path]) -> dict[str, float]:
             "within_run_std_mean": float(within.mean()), "late_evals": int(late.sum())}
 
 
+def plot_band(groups: dict[str, list[Path]], path: Path, title: str = "") -> Path:
+    """``path`` (PNG): the evaluation success of each group's seeds over training (thin), their
+    mean (thick) and min-max band, the last half (where the band is measured) shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mamtp_mj.files import save_figure
+
+    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    for k, (label, dirs) in enumerate(groups.items()):
+        eps, succ = zip(*(curves(d) for d in dirs), strict=True)
+        n = min(len(e) for e in eps)
+        s = np.stack([x[:n] for x in succ])
+        colour = f"C{k}"
+        for row in s:
+            ax.plot(eps[0][:n], row, color=colour, lw=0.7, alpha=0.5)
+        ax.fill_between(eps[0][:n], s.min(0), s.max(0), color=colour, alpha=0.15)
+        ax.plot(eps[0][:n], s.mean(0), color=colour, lw=2.0, label=f"{label} ({len(dirs)} seeds)")
+        last = eps[0][n - 1]
+    ax.axvspan(last / 2, last, color="0.9", zorder=0, label="last half (the band)")
+    ax.set(xlabel="training episode", ylabel="evaluation success rate", ylim=(-0.02, 1.02),
+           title=title)
+    ax.legend(loc="lower right")
+    return save_figure(fig, path, dpi=120)
+
+
 def evaluate_policy(path: Path, task: Any, episodes: int, seed: int) -> dict[str, Any]:
     res = evaluate_2d(task, load_policy(path, task), episodes, seed=seed)
     return {"success_rate": res["success_rate"], "mean_steps_success": res["mean_steps_success"],
@@ -119,6 +148,8 @@ def main(argv: list[str] | None = None) -> None:
                "max_gap": float(max(r["gap_best_minus_final"] for r in per_seed)),
                **band(dirs)}
     write_text_atomic(Path(out) / "summary.json", json.dumps(summary, indent=2, default=float))
+    plot_band({Path(args.config).stem: dirs}, Path(out) / "band.png",
+              f"{Path(args.config).name} {' '.join(args.sets)}".strip())
     print(json.dumps({k: v for k, v in summary.items() if k != "per_seed"}, default=float))
 
 

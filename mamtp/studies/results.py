@@ -160,8 +160,17 @@ def to_markdown(rows: Sequence[dict[str, Any]], agg: Sequence[dict[str, Any]]) -
 def main(argv: Sequence[str]) -> int:
     """``OUT.md RUN...``: the output place and every run are checked before any evaluation (one
     line on stderr and exit status 2 when one is bad); returns the exit status."""
+    usage = "usage: python -m mamtp.studies.results OUT.md RUN_DIR..."
+    if argv and argv[0] in ("-h", "--help"):
+        print(f"{usage}\n\n{__doc__}")
+        return 0
     if not argv:
-        print("usage: python -m mamtp.studies.results OUT.md RUN_DIR...", file=sys.stderr)
+        print(usage, file=sys.stderr)
+        return 2
+    flags = [a for a in argv if a.startswith("-")]
+    if flags:
+        print(f"mamtp.studies.results: {flags[0]!r} is not allowed: the arguments are OUT.md and "
+              "run folders (or policy files) only", file=sys.stderr)
         return 2
     out = Path(argv[0])
     try:

@@ -207,3 +207,33 @@ def test_train_takes_task_and_set(monkeypatch, tmp_path):
     assert main(["train", "configs/train/3v3_matd3.toml", "--out", str(tmp_path / "run2"),
                  "--task", "6v6_repulsive_v0.8_policy3"]) == 0
     assert seen["task_overrides"]["n_pursuers"] == 6 and seen["task_overrides"]["relative_speed"] == 0.8
+
+
+def test_checkpoint_names_pick_the_shipped_policies_and_dot_slash_a_local_folder():
+    from pathlib import Path
+
+    from training.evaluate import SHIPPED_POLICIES, checkpoint_path
+
+    assert checkpoint_path(None) == checkpoint_path("default") == SHIPPED_POLICIES["default"]
+    assert checkpoint_path("fast") == SHIPPED_POLICIES["fast"] and SHIPPED_POLICIES["fast"].is_file()
+    assert checkpoint_path("./fast") == Path("fast")  # a local folder of that name
+    assert checkpoint_path("runs/x/policy.pt") == Path("runs/x/policy.pt")
+    assert SHIPPED_POLICIES["fast"].stat().st_size < 200_000  # ships in kilobytes
+
+
+def test_eval_checkpoint_fast_runs_the_fast_evader_policy_on_its_own_task(capsys):
+    assert main(["eval", "--checkpoint", "fast", "--episodes", "2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["task"]["relative_speed"] == 1.2 and out["task"]["allocation"] == "focus"
+    assert out["policy"] == "shipped policy 'fast'" and out["checkpoint"] == "fast"
+
+
+@pytest.mark.mujoco
+def test_eval_and_render_checkpoint_fast_fly_in_mujoco(capsys, tmp_path):
+    assert main(["eval", "--checkpoint", "fast", "--sim", "3d", "--episodes", "1",
+                 "--set", "max_steps=3"]) == 0
+    assert "shipped policy 'fast'" in capsys.readouterr().out.splitlines()[0]
+    out = tmp_path / "fast.mp4"
+    assert main(["render", "--checkpoint", "fast", "--sim", "2d", "--out", str(out),
+                 "--set", "max_steps=5"]) == 0
+    assert out.stat().st_size > 0

@@ -144,3 +144,16 @@ def test_a_missing_output_folder_is_created(runs, tmp_path, monkeypatch, capsys)
     assert results.main([str(out), str(runs["a_dao"])]) == 0
     assert out.is_file() and out.with_suffix(".json").is_file()
     assert "| a_dao | 1.0 |" in out.read_text() and out.read_text() in capsys.readouterr().out
+
+
+def test_help_prints_the_usage_and_a_flag_is_refused_without_writing_a_file(tmp_path, monkeypatch,
+                                                                           capsys) -> None:
+    from mamtp.studies.results import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["--help"]) == 0
+    assert "usage: python -m mamtp.studies.results OUT.md RUN_DIR" in capsys.readouterr().out
+    assert main(["out.md", "--episodes", "5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "'--episodes' is not allowed" in err and "\n" not in err
+    assert list(tmp_path.iterdir()) == []  # neither --help nor out.md written

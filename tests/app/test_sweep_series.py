@@ -71,7 +71,7 @@ def test_series_cross_the_grid_over_their_own_base():
                            for n in (2, 4)]
     p1, shipped = cells["p1,n_pursuers=4,n_evaders=4"], cells["shipped,n_pursuers=4,n_evaders=4"]
     assert (p1.task.n_pursuers, p1.task.n_evaders, p1.task.allocation) == (4, 4, "policy1")
-    assert p1.train.actor_lr == 3e-4 and not p1.train.pn_prior  # configs/train/3v3_matd3.toml
+    assert p1.train.actor_lr == 1e-4 and not p1.train.pn_prior  # configs/train/3v3_matd3.toml
     assert shipped.train.pn_prior and shipped.task.observe_rates and shipped.train.actor_lr == 1e-4
     assert p1.task.max_steps == shipped.task.max_steps == 12  # the file's [task] over either base
     assert p1.train.episodes == shipped.train.episodes == 4

@@ -74,3 +74,21 @@ def test_a_termination_is_not_a_truncation(example):
     assert done.all()
     for info in infos:
         assert info["outcome"] == "success" and info["TimeLimit.truncated"] is False
+
+
+@pytest.mark.slow
+def test_wall_s_ends_training_at_the_wall_time_not_the_timesteps(example, capsys):
+    summary = example.main(["--timesteps", "100000000", "--wall-s", "3", "--envs", "1",
+                            "--n-steps", "32", "--batch-size", "32", "--eval-episodes", "1"])
+    assert 0 < summary["timesteps"] < 100_000_000
+    assert 3.0 <= summary["train_wall_s"] < 60.0 and summary["wall_limit_s"] == 3.0
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("value", ["0", "-5"])
+def test_a_wall_time_that_is_not_positive_is_refused_in_one_line(example, capsys, value):
+    with pytest.raises(SystemExit) as exc:
+        example.parse_args(["--wall-s", value])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--wall-s" in err and "positive" in err

@@ -1,5 +1,5 @@
 """The learner-only options of docs/training.md, "Learning that holds": critic gradient
-clipping per network and the critics' reward scale."""
+clipping per network, the critics' reward scale, the learning-rate schedule."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from mamtp_mj.task import TaskConfig
 from training.config import TrainConfig, TrainConfigError
+from training.matd3 import MATD3, set_lr_factor
 from training.networks import StackedMLP
 from training.run import open_run
 
@@ -101,3 +102,96 @@ def test_average_last_writes_the_mean_of_the_late_snapshots(tmp_path: Path) -> N
     from training.evaluate import load_policy
 
     load_policy(run / "policy.pt", TaskConfig(max_steps=20))  # an ordinary policy file
+
+
+@pytest.mark.parametrize(("episode", "factor"), [(0, 1.0), (4, 1.0), (5, 0.95), (50, 0.5),
+                                                  (94, 0.1), (95, 0.05), (99, 0.05), (100, 0.05)])
+def test_the_linear_schedule_steps_down_by_5_percent_every_20th_of_the_run(
+        episode: int, factor: float) -> None:
+    cfg = TrainConfig(episodes=100, lr_schedule="linear")  # a step every 5 episodes
+    assert cfg.lr_factor(episode) == pytest.approx(factor)
+    assert TrainConfig(episodes=100).lr_factor(episode) == 1.0  # constant: the paper
+
+
+@settings(max_examples=50, deadline=None)
+@given(episodes=st.integers(1, 20_000), a=st.integers(0, 20_000), b=st.integers(0, 20_000))
+def test_the_linear_factor_never_rises_and_stays_in_5_percent_to_1(episodes: int, a: int,
+                                                                     b: int) -> None:
+    cfg = TrainConfig(episodes=episodes, lr_schedule="linear")
+    lo, hi = sorted((a, b))
+    assert 0.05 - 1e-12 <= cfg.lr_factor(hi) <= cfg.lr_factor(lo) <= 1.0
+
+
+def test_set_lr_factor_scales_both_adams_from_the_configured_rates() -> None:
+    cfg = TrainConfig(actor_lr=2e-4, critic_lr=1e-3, hidden=(8,))
+    agent = MATD3(2, 6, cfg)
+    for factor in (0.5, 0.05, 1.0):
+        set_lr_factor(agent, factor)
+        assert agent.actor_opt.param_groups[0]["lr"] == pytest.approx(2e-4 * factor)
+        assert agent.critic_opt.param_groups[0]["lr"] == pytest.approx(1e-3 * factor)
+
+
+def test_a_bad_lr_schedule_is_refused_in_one_line() -> None:
+    with pytest.raises(TrainConfigError) as err:
+        TrainConfig(lr_schedule="cosine")
+    assert "lr_schedule" in str(err.value) and "linear" in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_a_run_learns_at_the_scheduled_rate_of_its_episode(tmp_path: Path) -> None:
+    from training.run import learn
+
+    cfg = TrainConfig(episodes=100, num_envs=2, lr_schedule="linear", actor_lr=1e-4)
+    run = open_run((TaskConfig(), cfg), tmp_path / "run", 0, None, None, None, None)
+    for episode, factor in ((0, 1.0), (50, 0.5), (97, 0.05)):
+        run.state.episode = episode
+        learn(run)
+        assert run.state.agent.actor_opt.param_groups[0]["lr"] == pytest.approx(1e-4 * factor)
+        assert run.state.agent.critic_opt.param_groups[0]["lr"] == pytest.approx(1e-3 * factor)
+
+
+def test_final_leader_evaluated_needs_dao() -> None:
+    with pytest.raises(TrainConfigError) as err:
+        TrainConfig(algo="matd3", final_leader="evaluated")
+    assert "final_leader" in str(err.value) and "dao-matd3" in str(err.value)
+
+
+@pytest.mark.slow
+def test_final_leader_evaluated_makes_the_best_actor_as_leader_the_policys(tmp_path: Path) -> None:
+    """A stand-in evaluation scores each actor as leader by how much its output differs from a
+    reference on fixed observations: the final policy's leader is the argmax, recomputed here."""
+    import json
+
+    import numpy as np
+
+    from mamtp_mj.evaluation.episodes import evaluate_2d
+    from training.evaluate import load_policy
+    from training.run import train
+
+    task = TaskConfig(max_steps=20)
+    probe = np.random.default_rng(0).uniform(-1, 1, (4, 3, task.obs_dim)).astype(np.float32)
+
+    def score(policy) -> float:  # in (0, 1), distinct per actor
+        return float(1.0 / (1.0 + np.abs(policy(probe) - 0.3).sum()))
+
+    def fake_eval(task_, policy, episodes, seed=0, **kw):
+        res = evaluate_2d(task_, policy, episodes, seed=seed, **kw)
+        return {**res, "success_rate": score(policy)}
+
+    cfg = TrainConfig(episodes=12, batch_size=32, replay_size=300, hidden=(8,), num_envs=4,
+                      warmup_steps=64, updates_per_step=0.25, eval_every=4, eval_episodes=2,
+                      checkpoint_every=4, algo="dao-matd3", dao_epsilon=2, average_last=0.5,
+                      final_leader="evaluated")
+    summary = train((task, cfg), tmp_path / "run", seed=0, progress=False, evaluate_fn=fake_eval)
+    from training.checkpoint import read_policy
+    from training.evaluate import actor_policy
+
+    actor = read_policy(tmp_path / "run" / "policy.pt").actor
+    expected = [score(actor_policy(actor, m)) for m in range(3)]
+    final = summary["final_eval"]
+    assert final["leader_success"] == pytest.approx(expected)
+    assert summary["leader"] == int(np.argmax(expected))
+    assert torch.load(tmp_path / "run" / "policy.pt", weights_only=True)["leader"] == summary["leader"]
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["leader"] == summary["leader"]
+    assert final["averaged_episodes"] == [8, 12]
+    load_policy(tmp_path / "run" / "policy.pt", task)
