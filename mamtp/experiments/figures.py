@@ -133,9 +133,15 @@ def _grid_series(figure: Figure, res: Results, xs: list[Any]) -> list[dict[str, 
 
 
 def _curve_reports(res: Results, row: dict[str, Any], sim: str) -> dict[int, dict[str, Any]]:
+    """A run's evaluations over training, by nominal episode: an evaluation falls due at every
+    multiple of ``eval_every`` but lands a few episodes later (environments finish together),
+    so each is filed under the multiple it fell due at (the later one of a run, if two do)."""
     if sim == "2d":
-        return _metrics_csv(res.folder / "runs" / row["cell"] / f"seed{row['seed']}" / "metrics.csv")
-    return {int(ep): sims[sim] for ep, sims in row.get("snapshots", {}).items() if sim in sims}
+        reports = _metrics_csv(res.folder / "runs" / row["cell"] / f"seed{row['seed']}" / "metrics.csv")
+    else:
+        reports = {int(ep): sims[sim] for ep, sims in row.get("snapshots", {}).items() if sim in sims}
+    step = int(res.cells[row["cell"]].get("train", {}).get("eval_every") or 1)
+    return {ep // step * step: reports[ep] for ep in sorted(reports)}
 
 
 def _curve_series(figure: Figure, res: Results) -> tuple[list[int], list[dict[str, Any]]]:

@@ -154,3 +154,28 @@ def test_ppo_without_stable_baselines3_names_the_extra(tmp_path, capsys, monkeyp
     err = capsys.readouterr().err.strip()
     assert "pip install -e .[sb3]" in err and "\n" not in err
     assert not (tmp_path / "sweeps" / "fig9" / "results.jsonl").exists()  # nothing ran
+
+
+def test_curve_evaluations_are_filed_under_the_multiple_of_eval_every_they_fell_due_at(tmp_path):
+    """Seeds evaluate a few episodes late, each differently (64 envs finish together): the
+    curve's x is the nominal episode, so each point holds every seed."""
+    from mamtp.experiments.figures import _curve_reports
+
+    run = tmp_path / "runs" / "matd3" / "seed0"
+    run.mkdir(parents=True)
+    rows = [(64, 0.5), (80, 0.6), (81, 0.7), (139, 0.8), (400, 0.9)]
+    run.joinpath("metrics.csv").write_text("episode,success_rate\n" + "".join(
+        f"{e},{s}\n" for e, s in rows))
+
+    class Res:  # the two things _curve_reports reads of a Results
+        folder = tmp_path
+        cells = {"matd3": {"train": {"eval_every": 40}}}
+
+    row = {"cell": "matd3", "seed": 0,
+           "snapshots": {"41": {"3d": {"success_rate": 0.1}}, "123": {"3d": {"success_rate": 0.2}}}}
+    two_d = _curve_reports(Res(), row, "2d")
+    assert sorted(two_d) == [40, 80, 120, 400]
+    assert two_d[80]["success_rate"] == 0.7  # of two evaluations in one bucket, the later
+    assert two_d[40]["success_rate"] == 0.5 and two_d[120]["success_rate"] == 0.8
+    three_d = _curve_reports(Res(), row, "3d")
+    assert {k: v["success_rate"] for k, v in three_d.items()} == {40: 0.1, 120: 0.2}
