@@ -64,6 +64,10 @@ def test_a_tiny_study_end_to_end_and_rerun(tmp_path: Path, capsys: pytest.Captur
     for key in ("final_success_mean", "max_gap", "band_std_mean", "band_std_max"):
         assert key in summary
     assert "reward_scale = 0.01" in (out / "seed3" / "config.toml").read_text()
+    import imageio.v3 as iio
+
+    band = iio.imread(out / "band.png")  # the seeds' curves: a drawn PNG, not a blank one
+    assert band.ndim == 3 and band.reshape(-1, band.shape[-1]).std(axis=0).max() > 10
     stamp = (out / "seed3" / "policy.pt").stat().st_mtime_ns
     learner.main(argv)  # finished: evaluates again, trains nothing
     assert (out / "seed3" / "policy.pt").stat().st_mtime_ns == stamp
