@@ -400,8 +400,7 @@ def finish(run: Run, report: bool = False, evaluate_fn: Callable[..., dict] | No
     }
     if averaged is not None:
         summary["last_eval"], summary["final_eval"] = summary["final_eval"], averaged
-        summary["leader"] = read_policy(run.run_dir / "policy.pt").leader
-        summary["leader"] = -1 if summary["leader"] is None else summary["leader"]
+        summary["leader"] = averaged.pop("leader")  # the final policy's (DAO: maybe picked)
     write_text_atomic(run.run_dir / "run.json", json.dumps(summary, indent=2, default=float))
     if report:
         final = _eval_text(summary["final_eval"])
@@ -441,7 +440,8 @@ def average_final_policy(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str
     policy = read_policy(path)
     res = evaluate_fn(run.task, actor_policy(policy.actor, policy.leader), cfg.eval_episodes,
                       seed=cfg.eval_seed, num_envs=min(cfg.eval_episodes, 100))
-    out.update(success_rate=float(res["success_rate"]), mean_steps_success=res["mean_steps_success"])
+    out.update(success_rate=float(res["success_rate"]), mean_steps_success=res["mean_steps_success"],
+               leader=int(payload["leader"]))
     if "averaged_episodes" in payload:
         out["averaged_episodes"] = payload["averaged_episodes"]
     return out
