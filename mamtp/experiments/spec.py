@@ -89,9 +89,9 @@ PROFILES = {p.name: p for p in (
             seeds=(0,), episodes_2d=3, episodes_3d=1, curve_points=2, x_points=2,
             task={"max_steps": 60},
             train=SMOKE_TRAIN, ppo={"timesteps": 48, "n_steps": 16, "batch_size": 16, "envs": 1}),
-    Profile("quick", "4 % of the paper's training budget: 400 episodes per run (600 for n > 6), "
-            "PPO 120,000 timesteps, 500 2D and 20 MuJoCo evaluation episodes per point",
-            episodes=400, episodes_large=600, episodes_3d=20, ppo_timesteps=120_000,
+    Profile("quick", "4 % of the paper's training budget: 400 episodes per run (300, 2 %, for "
+            "n > 6), PPO 120,000 timesteps, 500 2D and 20 MuJoCo evaluation episodes per point",
+            episodes=400, episodes_large=300, episodes_3d=20, ppo_timesteps=120_000,
             curve_points=10),
     Profile("paper", "the paper's budget: 10,000 training episodes per run (15,000 for n > 6), "
             "PPO 1,200,000 timesteps, 500 2D and 100 MuJoCo evaluation episodes per point"),
@@ -148,6 +148,10 @@ def figure_sweep(figure: Figure, profile: Profile, seeds: Sequence[int] | None =
 TRAIN_S_PER_STEP_3V3 = 0.49e-3  # s per environment step, updates included (3v3_matd3 settings)
 TRAIN_S_PER_STEP_6V6 = 0.83e-3  # the same at 6v6
 STEPS_PER_EPISODE_PER_PURSUER = 80  # training episodes average 240 steps at 3v3 (capped below)
+# the paper's learners (no prior) run longer episodes, the PN / encircle residuals shorter: the
+# ratio of measured to modelled unit time over the 99 quick units of Fig. 9 to 12 run first
+FROM_SCRATCH_STEPS_FACTOR = 1.6
+WITH_PRIOR_STEPS_FACTOR = 0.85
 EVAL2D_S_PER_STEP_3V3 = 36e-6  # evaluate_2d with a trained actor (shipped policy, 500 episodes)
 EVAL3D_EPISODES_PER_S_3V3 = 1.8  # README: eval3d_episodes_per_s_3v3 (one process, B = 32)
 EVAL3D_EPISODES_PER_S_9V9 = 0.22
@@ -162,7 +166,12 @@ def _scale(n: int, at_3: float, at_other: float, other: int) -> float:
 
 
 def _steps(cell: Any) -> float:
-    return min(cell.task.max_steps, STEPS_PER_EPISODE_PER_PURSUER * cell.task.n_pursuers)
+    """Modelled steps per training or evaluation episode of ``cell`` (capped at max_steps)."""
+    steps = STEPS_PER_EPISODE_PER_PURSUER * cell.task.n_pursuers
+    if cell.learner is not Learner.PPO:
+        prior = cell.train.pn_prior or cell.train.encircle_prior
+        steps *= WITH_PRIOR_STEPS_FACTOR if prior else FROM_SCRATCH_STEPS_FACTOR
+    return min(cell.task.max_steps, steps)
 
 
 def _eval_s(cell: Any, episodes_2d: int, episodes_3d: int, sims: Sequence[str]) -> float:

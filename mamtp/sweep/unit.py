@@ -127,6 +127,11 @@ def _train_units(units: list[Unit]) -> list[dict[str, Any]]:
                               tensorboard=True)
 
 
+def _in_sweep(unit: Unit, path: Path) -> str:
+    """``path`` as the row records it: relative to the sweep folder (portable with it)."""
+    return path.relative_to(unit.out).as_posix()
+
+
 def _evaluate(task: TaskConfig, policy: Any, name: str, checkpoint: str | None,
               settings: dict[str, Any], sims: Sequence[str] | None = None) -> dict[str, Any]:
     out = {}
@@ -190,7 +195,8 @@ def evaluate_snapshots(unit: Unit, task: TaskConfig) -> dict[str, dict[str, Any]
         return {}
     out = {}
     for path in sorted((unit.run_dir / "snapshots").glob("policy_ep*.pt")):
-        reports = _evaluate(task, load_policy(path, task), f"checkpoint {path}", str(path),
+        shown = _in_sweep(unit, path)
+        reports = _evaluate(task, load_policy(path, task), f"checkpoint {shown}", shown,
                             unit.settings, sims)
         out[str(int(path.stem.removeprefix("policy_ep")))] = {
             sim: {k: v for k, v in r.items() if k != "task"} for sim, r in reports.items()}
@@ -205,7 +211,8 @@ def evaluate_unit(unit: Unit, summary: dict[str, Any]) -> dict[str, Any]:
     for key, name in _policy_files(unit):
         path = unit.run_dir / name
         if path.is_file():
-            row[key] = _evaluate(task, _load(unit, path, task), f"checkpoint {path}", str(path),
+            shown = _in_sweep(unit, path)
+            row[key] = _evaluate(task, _load(unit, path, task), f"checkpoint {shown}", shown,
                                  unit.settings)
     row["snapshots"] = evaluate_snapshots(unit, task)
     row["baselines"] = baselines(unit)

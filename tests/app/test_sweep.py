@@ -173,6 +173,9 @@ def test_a_smoke_sweep_writes_rows_fields_and_files_then_a_rerun_trains_nothing(
         assert row["baselines"]["pn"]["2d"]["task"]["observe_rates"] is True
         run = out / "runs" / cell / f"seed{seed}"
         assert (run / "policy.pt").is_file() and (run / "metrics.csv").is_file()
+        # the row names its policy relative to the sweep folder, which stays portable
+        assert row["eval"]["2d"]["checkpoint"] == f"runs/{cell}/seed{seed}/policy.pt"
+        assert row["eval_best"]["3d"]["policy"] == f"checkpoint runs/{cell}/seed{seed}/policy_best.pt"
         assert any((run / "tensorboard").iterdir())  # the curves, for TensorBoard
     # the baselines are the same episodes for every seed of a cell
     assert rows[("relative_speed=0.8", 0)]["baselines"] == rows[("relative_speed=0.8", 1)]["baselines"]
