@@ -79,6 +79,20 @@ def test_the_quick_profile_is_estimated_to_fit_six_hours_on_two_cores(tmp_path):
     assert estimate(units) / 2 <= 6 * 3600
 
 
+def test_the_time_model_steps_factor_by_learner_and_its_cap():
+    """Per episode: 80 steps per pursuer, x 1.6 for the paper's learners, x 0.85 with a prior,
+    capped at max_steps (numbers derived by hand from the model's constants)."""
+    from dataclasses import replace
+
+    from mamtp.experiments.spec import _steps
+
+    cells = {c.id: c for c in figure_sweep(FIGURES["fig9"], PROFILES["quick"]).cells}
+    paper, ours = cells["policy3,relative_speed=1.0"], cells["mamtp,relative_speed=1.0"]
+    assert _steps(paper) == pytest.approx(80 * 3 * 1.6) and _steps(ours) == pytest.approx(80 * 3 * 0.85)
+    assert _steps(cells["ppo,relative_speed=1.0"]) == pytest.approx(80 * 3)
+    assert _steps(replace(paper, task=replace(paper.task, max_steps=300))) == 300
+
+
 # ---- the smoke profile of one figure, end to end through the command ----
 @needs_netns
 @pytest.mark.slow
