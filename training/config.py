@@ -129,9 +129,12 @@ class TrainConfig:
     #   averaging of the kept snapshots, taken every eval_every episodes); 0: the last policy
     lr_schedule: LrSchedule = LrSchedule.CONSTANT  # learner-only: "constant" (the paper) or
     #   "linear": both learning rates fall in 20 equal steps of the run's episodes to 5 % of theirs
-    final_leader: FinalLeader = FinalLeader.LAST  # learner-only, DAO: "last" (Algorithm 1's last
-    #   pick) or "evaluated": the final policy's leader is the actor with the highest success as
-    #   every pursuer's leader on the run's evaluation episodes
+    final_leader: FinalLeader = FinalLeader.LAST  # learner-only: "last" (DAO: Algorithm 1's last
+    #   pick; MATD3: every pursuer its own actor) or "evaluated": the final policy's leader is the
+    #   actor with the highest success as every pursuer's leader on the run's evaluation
+    #   episodes (MATD3, beyond the paper: also every pursuer its own actor as a candidate)
+    final_leader_episodes: int = 0  # learner-only, with final_leader = "evaluated": the episodes
+    #   (of eval_seed) each actor is scored on as leader; 0: eval_episodes
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 
@@ -198,8 +201,10 @@ def _validate(c: TrainConfig) -> None:
     check(c, "reward_scale", lambda v: v > 0, "must be positive (1: the task's reward)")
     check(c, "critic_grad_clip", lambda v: v >= 0, "must be >= 0 (0: no clipping)")
     check(c, "average_last", lambda v: 0.0 <= v < 1.0, "must be in [0, 1) (0: the last policy)")
-    if c.final_leader == FinalLeader.EVALUATED and c.algo != Algo.DAO_MATD3:
-        _fail("final_leader", c.final_leader, "picks DAO's leader: needs algo = 'dao-matd3'")
+    check(c, "final_leader_episodes", lambda v: v >= 0, "must be >= 0 (0: eval_episodes)")
+    if c.final_leader_episodes and c.final_leader != FinalLeader.EVALUATED:
+        _fail("final_leader_episodes", c.final_leader_episodes,
+              "sets how final_leader = 'evaluated' picks: set it too (or leave this at 0)")
     if c.pn_prior and c.encircle_prior:
         _fail("encircle_prior", c.encircle_prior, "is one prior and pn_prior another: set one")
     if c.residual_bound > 0 and not (c.pn_prior or c.encircle_prior):

@@ -47,7 +47,7 @@ from training.checkpoint import (
     save_atomic,
     save_training,
 )
-from training.config import FinalLeader, TrainConfig, config_to_toml, load_config, read_run_config
+from training.config import Algo, FinalLeader, TrainConfig, config_to_toml, load_config, read_run_config
 from training.evaluate import actor_policy
 from training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader, set_lr_factor
 from training.plots import plot_curves
@@ -409,7 +409,8 @@ def finish(run: Run, report: bool = False, evaluate_fn: Callable[..., dict] | No
             how = (f"weights of the {len(eps)} policies of episodes {eps[0]} to {eps[-1]} "
                    "averaged; " if eps else "")
             if "leader_success" in averaged:
-                how += f"leader {summary['leader']} picked on evaluation; "
+                how += (f"leader {summary['leader']} picked on evaluation; " if summary["leader"] >= 0
+                        else "each pursuer's own actor kept on evaluation; ")
             final += f" ({how}the last alone {_eval_text(summary['last_eval'])})"
         print(f"train: best evaluation {_eval_text(summary['best_eval'])}; final {final}",
               file=sys.stderr)
@@ -435,7 +436,10 @@ def average_final_policy(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str
     payload = torch.load(path, weights_only=True)
     out: dict[str, Any] = {"episode": int(st.episode)}
     if picks:
-        payload["leader"], out["leader_success"] = pick_final_leader(run, path, evaluate_fn)
+        leader, out["leader_success"], own = pick_final_leader(run, path, evaluate_fn)
+        payload["leader"] = -1 if leader is None else leader
+        if own is not None:
+            out["own_actors_success"] = own
         save_atomic(payload, path)
     policy = read_policy(path)
     res = evaluate_fn(run.task, actor_policy(policy.actor, policy.leader), cfg.eval_episodes,
@@ -448,19 +452,28 @@ def average_final_policy(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str
 
 
 def pick_final_leader(run: Run, path: Path, evaluate_fn: Callable[..., dict]
-                      ) -> tuple[int, list[float]]:
-    """The actor of policy file ``path`` with the highest success as every pursuer's leader on
-    the run's evaluation episodes (ties: fewer mean steps, then the lower index), and each
-    actor's success as leader."""
+                      ) -> tuple[int | None, list[float], float | None]:
+    """The best candidate policy of policy file ``path`` on ``final_leader_episodes`` (0:
+    ``eval_episodes``) episodes of the run's evaluation seed: each actor as every pursuer's
+    leader and, for MATD3, every pursuer its own actor (leader None; beyond the paper's DAO,
+    whose final policy always has a leader). Highest success, then fewer mean steps, then the
+    lower index (own actors first). Returns (leader, each actor's success as leader, the own
+    actors' success or None)."""
     cfg, actor = run.cfg, read_policy(path).actor
+    episodes = cfg.final_leader_episodes or cfg.eval_episodes
+    candidates: list[int | None] = list(range(actor.groups))
+    if cfg.algo != Algo.DAO_MATD3:
+        candidates.insert(0, None)
     scores = []
-    for m in range(actor.groups):
-        res = evaluate_fn(run.task, actor_policy(actor, m), cfg.eval_episodes, seed=cfg.eval_seed,
-                          num_envs=min(cfg.eval_episodes, 100))
+    for k, m in enumerate(candidates):
+        res = evaluate_fn(run.task, actor_policy(actor, m), episodes, seed=cfg.eval_seed,
+                          num_envs=min(episodes, 100))
         steps = res["mean_steps_success"]
-        scores.append((float(res["success_rate"]), -(steps if steps is not None else math.inf), -m))
-    best = max(scores)
-    return -best[2], [s[0] for s in scores]
+        scores.append((float(res["success_rate"]), -(steps if steps is not None else math.inf), -k))
+    best = candidates[-max(scores)[2]]
+    successes = [sc[0] for sc, m in zip(scores, candidates, strict=True) if m is not None]
+    own = scores[0][0] if candidates[0] is None else None
+    return best, successes, own
 
 
 # ---- opening a run: folder, config, state ----

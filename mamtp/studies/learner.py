@@ -4,14 +4,17 @@ their final and best policies on one set of evaluation episodes (docs/training.m
 
     python -m mamtp.studies.learner configs/train/3v3_matd3.toml --out runs/learner/base \
         --seeds 10,11,12 [--set train.FIELD=VALUE]... [--set task.FIELD=VALUE]... \
-        [--episodes N] [--eval-episodes 500] [--eval-seed 7]
+        [--episodes N] [--eval-episodes 500] [--eval-seed 7] [--leaders]
 
 Writes ``OUT/seed<k>/`` (the run folders), ``OUT/band.png`` (the seeds' learning curves) and
 ``OUT/summary.json``: per seed the best and the
 final evaluation during training (the trainer's own, ``train.eval_seed``), the final and the
 best policy on ``--eval-episodes`` episodes of ``--eval-seed`` (another seed), and over the
 seeds: the gap best - final, and the spread of the learning curves over the last half of
-training (the std over seeds at each evaluation, averaged; and the largest).
+training (the std over seeds at each evaluation, averaged; and the largest). With
+``--leaders`` also each actor of the final policy as leader (MATD3: and every pursuer its own
+actor): on the study's episodes and on 100 and 500 episodes of ``train.eval_seed`` (what
+``final_leader = "evaluated"`` picks by).
 A rerun with the same ``--out`` resumes unfinished runs and re-evaluates.
 """
 
@@ -104,6 +107,35 @@ def evaluate_policy(path: Path, task: Any, episodes: int, seed: int) -> dict[str
             "collision_rate": res["collision_rate"]}
 
 
+def leader_scores(path: Path, task: Any, cfg: Any, episodes: int, seed: int,
+                  pick_episodes: tuple[int, ...] = (100, 500)) -> dict[str, Any]:
+    """A policy's actors, each as every pursuer's leader: success (and ``*_steps``, mean steps
+    of successes) on ``episodes`` episodes of ``seed`` (``report``) and on each of
+    ``pick_episodes`` episodes of the trainer's evaluation seed, as ``final_leader =
+    "evaluated"`` scores them (``pick_<N>``); for MATD3 the same of every pursuer flying its
+    own actor under ``own``."""
+    from training.checkpoint import read_policy
+    from training.evaluate import actor_policy
+
+    actor = read_policy(path).actor
+    keys = ["report", *(f"pick_{n}" for n in pick_episodes)]
+
+    def scores(leader: int | None) -> dict[str, float | None]:
+        policy, out = actor_policy(actor, leader), {}
+        for key in keys:
+            n, s = (episodes, seed) if key == "report" else (int(key[5:]), cfg.eval_seed)
+            res = evaluate_2d(task, policy, n, seed=s, **({} if key == "report" else
+                                                          {"num_envs": min(n, 100)}))
+            out[key], out[f"{key}_steps"] = float(res["success_rate"]), res["mean_steps_success"]
+        return out
+
+    per_actor = [scores(m) for m in range(actor.groups)]
+    out: dict[str, Any] = {k: [a[k] for a in per_actor] for k in per_actor[0]}
+    if str(cfg.algo) != "dao-matd3":
+        out["own"] = scores(None)
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("config")
@@ -113,6 +145,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=500)
     p.add_argument("--eval-seed", type=int, default=EVAL_SEED)
+    p.add_argument("--leaders", action="store_true",
+                   help="also score each actor of the final policy as leader (MATD3: and its own actors)")
     args = p.parse_args(argv)
     import torch
 
@@ -136,6 +170,9 @@ def main(argv: list[str] | None = None) -> None:
         per_seed.append({"seed": s, "wall_s": run["wall_s"], "train_best_eval": run["best_eval"],
                          "train_final_eval": run["final_eval"], "final": final, "best": best,
                          "gap_best_minus_final": best["success_rate"] - final["success_rate"]})
+        if args.leaders:
+            per_seed[-1]["leaders"] = leader_scores(d / "policy.pt", task, cfg,
+                                                    args.eval_episodes, args.eval_seed)
         print(f"seed {s}: final {final['success_rate']:.3f} / {final['mean_steps_success']}, "
               f"best {best['success_rate']:.3f} / {best['mean_steps_success']}")
     fin = np.array([r["final"]["success_rate"] for r in per_seed])

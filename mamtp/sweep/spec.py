@@ -497,7 +497,17 @@ def _cell_changes(before: Mapping[str, Any], cell: Cell) -> list[str]:
                if before.get(key, default) != now.get(key, default)]
     tables = ("task", "train") if cell.learner is Learner.MATD3 else ("task", "ppo")
     for table in tables:
-        old_t, new_t = before.get(table, {}), now[table]
+        added = _table_defaults(table)  # a field added since the sweep was written: its default
+        old_t = {**{k: v for k, v in added.items() if k not in before.get(table, {})},
+                 **before.get(table, {})}
+        new_t = now[table]
         changes += [f"cell {cell.id}: {table}.{key}: {old_t.get(key)!r} -> {new_t.get(key)!r}"
                     for key in sorted(set(old_t) | set(new_t)) if old_t.get(key) != new_t.get(key)]
     return changes
+
+
+def _table_defaults(table: str) -> dict[str, Any]:
+    """The plain (``sweep.toml``) defaults of the ``task``, ``train`` or ``ppo`` table."""
+    if table == "task":
+        return TaskConfig().to_dict()
+    return TrainConfig().to_dict() if table == "train" else PPO_TABLE.to_dict(PPOConfig())

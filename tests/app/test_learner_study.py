@@ -56,9 +56,12 @@ def test_a_tiny_study_end_to_end_and_rerun(tmp_path: Path, capsys: pytest.Captur
     cfg.write_text(TOML)
     out = tmp_path / "study"
     argv = [str(cfg), "--out", str(out), "--seeds", "3,4", "--eval-episodes", "6",
-            "--set", "train.reward_scale=0.01"]
+            "--set", "train.reward_scale=0.01", "--leaders"]
     learner.main(argv)
     summary = json.loads((out / "summary.json").read_text())
+    own = summary["per_seed"][0]["leaders"]["own"]  # MATD3: every pursuer its own actor too
+    assert set(own) == {"report", "report_steps", "pick_100", "pick_100_steps", "pick_500",
+                        "pick_500_steps"}
     assert [r["seed"] for r in summary["per_seed"]] == [3, 4]
     assert summary["sets"] == ["train.reward_scale=0.01"] and summary["eval_episodes"] == 6
     for key in ("final_success_mean", "max_gap", "band_std_mean", "band_std_max"):
@@ -78,3 +81,22 @@ def test_a_set_without_its_table_is_refused(tmp_path: Path) -> None:
     cfg.write_text(TOML)
     with pytest.raises(SystemExit, match="task.FIELD=VALUE or train.FIELD=VALUE"):
         learner.configured(str(cfg), ["reward_scale=0.01"], None)
+
+
+@pytest.mark.slow
+def test_leaders_scores_each_actor_as_the_trainers_pick_does(tmp_path: Path) -> None:
+    """``--leaders`` on a DAO study: its 100-episode pick scores are the trainer's own
+    ``leader_success`` (final_leader_episodes = 100), one per actor."""
+    cfg = tmp_path / "tiny_dao.toml"
+    cfg.write_text(TOML.replace('algo = "matd3"', 'algo = "dao-matd3"\ndao_epsilon = 2\n'
+                                'average_last = 0.5\nfinal_leader = "evaluated"\n'
+                                'final_leader_episodes = 100'))
+    out = tmp_path / "study"
+    learner.main([str(cfg), "--out", str(out), "--seeds", "3", "--eval-episodes", "6",
+                  "--leaders"])
+    row = json.loads((out / "summary.json").read_text())["per_seed"][0]
+    leaders = row["leaders"]
+    assert leaders["pick_100"] == pytest.approx(row["train_final_eval"]["leader_success"])
+    assert len(leaders["report"]) == len(leaders["pick_500_steps"]) == 2
+    assert all(0.0 <= s <= 1.0 for s in leaders["report"] + leaders["pick_500"])
+    assert "own" not in leaders  # DAO's final policy always has a leader

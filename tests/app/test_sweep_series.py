@@ -123,6 +123,20 @@ def test_a_changed_ppo_table_is_a_changed_cell_and_an_older_record_is_not():
     assert changed_cells(old, sweep_of()) == ["sweep.evaluate_best: True -> False"]
 
 
+def test_a_field_added_since_a_cell_was_recorded_is_a_change_only_off_its_default():
+    """A sweep.toml written before a task/train field existed resumes while the new field keeps
+    its default; the field at another value is a changed cell."""
+    old = sweep_of().to_dict()
+    plain = [c for c in old["resolved"] if not c["task"]["observe_rates"]]
+    assert plain and len(plain) < len(old["resolved"])  # the shipped series observes rates
+    for cell in old["resolved"]:
+        cell["train"].pop("final_leader_episodes")
+        cell["task"].pop("observe_rates")
+    shipped = [c["id"] for c in old["resolved"] if c not in plain]
+    assert changed_cells(old, sweep_of()) == [
+        f"cell {cid}: task.observe_rates: False -> True" for cid in shipped]
+
+
 @pytest.mark.slow
 def test_a_finished_run_is_not_trained_again(tmp_path, monkeypatch):
     unit = units_of(sweep_of(), tmp_path)[0]

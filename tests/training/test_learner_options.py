@@ -150,16 +150,15 @@ def test_a_run_learns_at_the_scheduled_rate_of_its_episode(tmp_path: Path) -> No
         assert run.state.agent.critic_opt.param_groups[0]["lr"] == pytest.approx(1e-3 * factor)
 
 
-def test_final_leader_evaluated_needs_dao() -> None:
-    with pytest.raises(TrainConfigError) as err:
-        TrainConfig(algo="matd3", final_leader="evaluated")
-    assert "final_leader" in str(err.value) and "dao-matd3" in str(err.value)
 
 
 @pytest.mark.slow
-def test_final_leader_evaluated_makes_the_best_actor_as_leader_the_policys(tmp_path: Path) -> None:
-    """A stand-in evaluation scores each actor as leader by how much its output differs from a
-    reference on fixed observations: the final policy's leader is the argmax, recomputed here."""
+@pytest.mark.parametrize("algo", ["dao-matd3", "matd3"])
+def test_final_leader_evaluated_makes_the_best_actor_as_leader_the_policys(
+        tmp_path: Path, algo: str) -> None:
+    """A stand-in evaluation scores each actor as leader (MATD3: also every pursuer its own) by
+    how much its output differs from a reference on fixed observations: the final policy's
+    leader is the argmax, recomputed here."""
     import json
 
     import numpy as np
@@ -180,7 +179,7 @@ def test_final_leader_evaluated_makes_the_best_actor_as_leader_the_policys(tmp_p
 
     cfg = TrainConfig(episodes=12, batch_size=32, replay_size=300, hidden=(8,), num_envs=4,
                       warmup_steps=64, updates_per_step=0.25, eval_every=4, eval_episodes=2,
-                      checkpoint_every=4, algo="dao-matd3", dao_epsilon=2, average_last=0.5,
+                      checkpoint_every=4, algo=algo, dao_epsilon=2, average_last=0.5,
                       final_leader="evaluated")
     summary = train((task, cfg), tmp_path / "run", seed=0, progress=False, evaluate_fn=fake_eval)
     from training.checkpoint import read_policy
@@ -190,8 +189,53 @@ def test_final_leader_evaluated_makes_the_best_actor_as_leader_the_policys(tmp_p
     expected = [score(actor_policy(actor, m)) for m in range(3)]
     final = summary["final_eval"]
     assert final["leader_success"] == pytest.approx(expected)
-    assert summary["leader"] == int(np.argmax(expected))
+    if algo == "dao-matd3":
+        assert summary["leader"] == int(np.argmax(expected)) and "own_actors_success" not in final
+    else:
+        own = score(actor_policy(actor, None))
+        assert final["own_actors_success"] == pytest.approx(own)
+        assert summary["leader"] == (-1 if own >= max(expected) else int(np.argmax(expected)))
     assert torch.load(tmp_path / "run" / "policy.pt", weights_only=True)["leader"] == summary["leader"]
     assert json.loads((tmp_path / "run" / "run.json").read_text())["leader"] == summary["leader"]
     assert final["averaged_episodes"] == [8, 12]
     load_policy(tmp_path / "run" / "policy.pt", task)
+
+
+def test_final_leader_episodes_needs_the_evaluated_pick() -> None:
+    with pytest.raises(TrainConfigError) as err:
+        TrainConfig(algo="dao-matd3", final_leader_episodes=500)
+    assert "final_leader_episodes=500" in str(err.value) and "evaluated" in str(err.value)
+    with pytest.raises(TrainConfigError, match="final_leader_episodes=-1"):
+        TrainConfig(algo="dao-matd3", final_leader="evaluated", final_leader_episodes=-1)
+
+
+@pytest.mark.parametrize(("pick_episodes", "expected"), [(0, 2), (7, 7)])
+@pytest.mark.parametrize(("algo", "scores", "leader"), [
+    ("dao-matd3", [0.5, 1.0, 0.5], 1),  # DAO: each actor as leader, the best leads
+    ("matd3", [0.9, 0.5, 1.0, 0.5], 1),  # MATD3: its own actors first, then each as leader
+    ("matd3", [1.0, 0.5, 1.0, 0.5], None),  # a tie: the own actors (the lower index) win
+])
+def test_the_final_pick_scores_each_candidate_on_final_leader_episodes(
+        tmp_path: Path, pick_episodes: int, expected: int, algo: str, scores: list[float],
+        leader: int | None) -> None:
+    """Each candidate is scored once, on final_leader_episodes episodes of eval_seed (0:
+    eval_episodes), by a stand-in evaluation returning ``scores`` in order; the best wins."""
+    from training.checkpoint import policy_payload, save_atomic
+    from training.run import pick_final_leader
+
+    cfg = TrainConfig(algo=algo, hidden=(8,), num_envs=2, eval_episodes=2, eval_seed=5,
+                      final_leader="evaluated", final_leader_episodes=pick_episodes)
+    run = open_run((TaskConfig(), cfg), tmp_path / "run", 0, None, None, None, None)
+    path = tmp_path / "policy.pt"
+    save_atomic(policy_payload(run.state.agent, cfg, run.task, 0, 0, 0, 0), path)
+    calls = []
+
+    def fake_eval(task, policy, episodes, seed=0, **kw):
+        calls.append((episodes, seed))
+        return {"success_rate": scores[len(calls) - 1], "mean_steps_success": 10.0}
+
+    best, successes, own = pick_final_leader(run, path, fake_eval)
+    assert calls == [(expected, 5)] * len(scores)
+    assert best == leader
+    own_expected = scores[0] if algo == "matd3" else None
+    assert own == own_expected and successes == scores[len(scores) - 3:]
