@@ -4,7 +4,7 @@ their final and best policies on one set of evaluation episodes (docs/training.m
 
     python -m mamtp.studies.learner configs/train/3v3_matd3.toml --out runs/learner/base \
         --seeds 10,11,12 [--set train.FIELD=VALUE]... [--set task.FIELD=VALUE]... \
-        [--episodes N] [--eval-episodes 500] [--eval-seed 7] [--leaders]
+        [--episodes N] [--eval-episodes 500] [--eval-seed 7] [--leaders] [--snapshot-band]
 
 Writes ``OUT/seed<k>/`` (the run folders), ``OUT/band.png`` (the seeds' learning curves) and
 ``OUT/summary.json``: per seed the best and the
@@ -14,7 +14,8 @@ seeds: the gap best - final, and the spread of the learning curves over the last
 training (the std over seeds at each evaluation, averaged; and the largest). With
 ``--leaders`` also each actor of the final policy as leader (MATD3: and every pursuer its own
 actor): on the study's episodes and on 100 and 500 episodes of ``train.eval_seed`` (what
-``final_leader = "evaluated"`` picks by).
+``final_leader = "evaluated"`` picks by); with ``--snapshot-band`` the band again from the last
+half's snapshots, each evaluated on the study's episodes (``snapshot_band``).
 A rerun with the same ``--out`` resumes unfinished runs and re-evaluates.
 """
 
@@ -71,6 +72,24 @@ def band(dirs: list[Path]) -> dict[str, float]:
     within = s[:, late].std(axis=1)
     return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max()),
             "within_run_std_mean": float(within.mean()), "late_evals": int(late.sum())}
+
+
+def snapshot_band(dirs: list[Path], task: Any, episodes: int, seed: int) -> dict[str, Any]:
+    """The band of :func:`band` measured again on the evaluated policies themselves: each
+    run's snapshots of the last half (``snapshots/policy_ep*.pt``, the policies the trainer
+    evaluated) on ``episodes`` episodes of ``seed``, so that the trainer's own evaluation
+    noise (``eval_episodes``, 100 by default) drops out. Snapshots are matched by rank."""
+    runs = []
+    for d in dirs:
+        snaps = sorted((d / "snapshots").glob("policy_ep*.pt"))
+        eps = [int(p.stem.removeprefix("policy_ep")) for p in snaps]
+        runs.append([p for p, e in zip(snaps, eps, strict=True) if e >= eps[-1] / 2])
+    n = min(len(r) for r in runs)
+    succ = np.array([[evaluate_policy(p, task, episodes, seed)["success_rate"] for p in r[-n:]]
+                     for r in runs])
+    std = succ.std(axis=0)
+    return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max()),
+            "late_snapshots": n, "success": succ.tolist()}
 
 
 def plot_band(groups: dict[str, list[Path]], path: Path, title: str = "") -> Path:
@@ -145,6 +164,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=500)
     p.add_argument("--eval-seed", type=int, default=EVAL_SEED)
+    p.add_argument("--snapshot-band", action="store_true",
+                   help="also the band of the last half's snapshots on the study's episodes")
     p.add_argument("--leaders", action="store_true",
                    help="also score each actor of the final policy as leader (MATD3: and its own actors)")
     args = p.parse_args(argv)
@@ -184,6 +205,8 @@ def main(argv: list[str] | None = None) -> None:
                                                   for r in per_seed])),
                "max_gap": float(max(r["gap_best_minus_final"] for r in per_seed)),
                **band(dirs)}
+    if args.snapshot_band:
+        summary["snapshot_band"] = snapshot_band(dirs, task, args.eval_episodes, args.eval_seed)
     write_text_atomic(Path(out) / "summary.json", json.dumps(summary, indent=2, default=float))
     plot_band({Path(args.config).stem: dirs}, Path(out) / "band.png",
               f"{Path(args.config).name} {' '.join(args.sets)}".strip())

@@ -100,3 +100,31 @@ def test_leaders_scores_each_actor_as_the_trainers_pick_does(tmp_path: Path) -> 
     assert len(leaders["report"]) == len(leaders["pick_500_steps"]) == 2
     assert all(0.0 <= s <= 1.0 for s in leaders["report"] + leaders["pick_500"])
     assert "own" not in leaders  # DAO's final policy always has a leader
+
+
+@pytest.mark.slow
+def test_snapshot_band_evaluates_each_late_snapshot_on_the_studys_episodes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The snapshot band holds each late snapshot's own evaluation on the study's episodes
+    (a stand-in evaluation: success = episode / 100, plus 0.5 for seed 4), ranked by episode,
+    and its std is over the seeds at each rank."""
+    calls = []
+
+    def fake_evaluate(path, task, episodes, seed):
+        calls.append((Path(path).name, episodes, seed))
+        ep = int(Path(path).stem.removeprefix("policy_ep")) if "_ep" in Path(path).stem else 0
+        bonus = 0.5 if "seed4" in str(path) else 0.0
+        return {"success_rate": ep / 100 + bonus, "mean_steps_success": 1.0, "collision_rate": 0.0}
+
+    monkeypatch.setattr(learner, "evaluate_policy", fake_evaluate)
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TOML)
+    out = tmp_path / "study"
+    learner.main([str(cfg), "--out", str(out), "--seeds", "3,4", "--eval-episodes", "6",
+                  "--snapshot-band"])
+    got = json.loads((out / "summary.json").read_text())["snapshot_band"]
+    # episodes 4 and 8 were evaluated (eval_every 4); the last half is episode >= 4
+    assert got["late_snapshots"] == 2
+    assert got["success"] == [[0.04, 0.08], [0.54, 0.58]]
+    assert math.isclose(got["band_std_max"], 0.25) and math.isclose(got["band_std_mean"], 0.25)
+    assert ("policy_ep000008.pt", 6, learner.EVAL_SEED) in calls
