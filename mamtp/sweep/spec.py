@@ -497,10 +497,8 @@ def _cell_changes(before: Mapping[str, Any], cell: Cell) -> list[str]:
                if before.get(key, default) != now.get(key, default)]
     tables = ("task", "train") if cell.learner is Learner.MATD3 else ("task", "ppo")
     for table in tables:
-        added = _table_defaults(table)  # a field added since the sweep was written: its default
-        old_t = {**{k: v for k, v in added.items() if k not in before.get(table, {})},
-                 **before.get(table, {})}
-        new_t = now[table]
+        # a field added since the sweep was written counts as its default
+        old_t, new_t = {**_table_defaults(table), **before.get(table, {})}, now[table]
         changes += [f"cell {cell.id}: {table}.{key}: {old_t.get(key)!r} -> {new_t.get(key)!r}"
                     for key in sorted(set(old_t) | set(new_t)) if old_t.get(key) != new_t.get(key)]
     return changes
