@@ -451,6 +451,12 @@ def average_final_policy(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str
     return out
 
 
+def final_candidates(cfg: TrainConfig, groups: int) -> list[int | None]:
+    """What ``final_leader = "evaluated"`` chooses among, in order: for MATD3 every pursuer its
+    own actor (None), then each of the ``groups`` actors as every pursuer's leader."""
+    return ([] if cfg.algo == Algo.DAO_MATD3 else [None]) + list(range(groups))
+
+
 def pick_final_leader(run: Run, path: Path, evaluate_fn: Callable[..., dict]
                       ) -> tuple[int | None, list[float], float | None]:
     """The best candidate policy of policy file ``path`` on ``final_leader_episodes`` (0:
@@ -461,9 +467,7 @@ def pick_final_leader(run: Run, path: Path, evaluate_fn: Callable[..., dict]
     actors' success or None)."""
     cfg, actor = run.cfg, read_policy(path).actor
     episodes = cfg.final_leader_episodes or cfg.eval_episodes
-    candidates: list[int | None] = list(range(actor.groups))
-    if cfg.algo != Algo.DAO_MATD3:
-        candidates.insert(0, None)
+    candidates = final_candidates(cfg, actor.groups)
     scores = []
     for k, m in enumerate(candidates):
         res = evaluate_fn(run.task, actor_policy(actor, m), episodes, seed=cfg.eval_seed,

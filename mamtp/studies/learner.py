@@ -135,23 +135,24 @@ def leader_scores(path: Path, task: Any, cfg: Any, episodes: int, seed: int,
     own actor under ``own``."""
     from training.checkpoint import read_policy
     from training.evaluate import actor_policy
+    from training.run import final_candidates
 
     actor = read_policy(path).actor
-    keys = ["report", *(f"pick_{n}" for n in pick_episodes)]
+    evals = [("report", episodes, seed, {})] + [
+        (f"pick_{n}", n, cfg.eval_seed, {"num_envs": min(n, 100)}) for n in pick_episodes]
 
     def scores(leader: int | None) -> dict[str, float | None]:
-        policy, out = actor_policy(actor, leader), {}
-        for key in keys:
-            n, s = (episodes, seed) if key == "report" else (int(key[5:]), cfg.eval_seed)
-            res = evaluate_2d(task, policy, n, seed=s, **({} if key == "report" else
-                                                          {"num_envs": min(n, 100)}))
+        out: dict[str, float | None] = {}
+        for key, n, s, kw in evals:
+            res = evaluate_2d(task, actor_policy(actor, leader), n, seed=s, **kw)
             out[key], out[f"{key}_steps"] = float(res["success_rate"]), res["mean_steps_success"]
         return out
 
-    per_actor = [scores(m) for m in range(actor.groups)]
-    out: dict[str, Any] = {k: [a[k] for a in per_actor] for k in per_actor[0]}
-    if str(cfg.algo) != "dao-matd3":
-        out["own"] = scores(None)
+    per = {m: scores(m) for m in final_candidates(cfg, actor.groups)}
+    leaders = [per[m] for m in range(actor.groups)]
+    out: dict[str, Any] = {k: [a[k] for a in leaders] for k in leaders[0]}
+    if None in per:
+        out["own"] = per[None]
     return out
 
 
