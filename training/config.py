@@ -50,6 +50,13 @@ class FinalLeader(StrEnum):
     EVALUATED = "evaluated"  # each actor evaluated as leader on the run's evaluation episodes
 
 
+class DaoLeaderPick(StrEnum):
+    """How DAO-MATD3 picks its leader every ``dao_epsilon`` episodes during training."""
+
+    RETURNS = "returns"  # Algorithm 1: the pursuer with the highest mean recent return
+    EVALUATED = "evaluated"  # beyond the paper: each actor evaluated as every pursuer's leader
+
+
 LR_STEPS = 20  # the linear schedule's steps (of 5 % of the episodes each)
 
 # Options removed from TrainConfig after their trials (docs/training.md, "Tried and dropped"),
@@ -135,6 +142,13 @@ class TrainConfig:
     #   episodes (MATD3, beyond the paper: also every pursuer its own actor as a candidate)
     final_leader_episodes: int = 0  # learner-only, with final_leader = "evaluated": the episodes
     #   (of eval_seed) each actor is scored on as leader; 0: eval_episodes
+    dao_leader_pick: DaoLeaderPick = DaoLeaderPick.RETURNS  # DAO: "returns" (Algorithm 1) or,
+    #   beyond the paper, "evaluated": at each pick every actor flies every pursuer on
+    #   eval_episodes fresh episodes (a seed of their own, neither eval_seed nor a training
+    #   seed) and the best (highest success, then fewer steps) leads
+    shared_actor: bool = False  # beyond the paper, MATD3 only: one actor's parameters shared by
+    #   every pursuer (the n actors start equal and every step applies the sum of their
+    #   gradients to each, which is parameter sharing); the critics stay per pursuer
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 
@@ -205,6 +219,12 @@ def _validate(c: TrainConfig) -> None:
     if c.final_leader_episodes and c.final_leader != FinalLeader.EVALUATED:
         _fail("final_leader_episodes", c.final_leader_episodes,
               "sets how final_leader = 'evaluated' picks: set it too (or leave this at 0)")
+    if c.dao_leader_pick != DaoLeaderPick.RETURNS and c.algo != Algo.DAO_MATD3:
+        _fail("dao_leader_pick", str(c.dao_leader_pick), "picks DAO's leader: set algo = "
+              "'dao-matd3' (or leave it 'returns')")
+    if c.shared_actor and c.algo != Algo.MATD3:
+        _fail("shared_actor", c.shared_actor, "is for algo = 'matd3': with one shared actor "
+              "DAO's leader has nothing to choose from")
     if c.pn_prior and c.encircle_prior:
         _fail("encircle_prior", c.encircle_prior, "is one prior and pn_prior another: set one")
     if c.residual_bound > 0 and not (c.pn_prior or c.encircle_prior):

@@ -13,7 +13,9 @@ every agent with one batched call per layer. TD3's three ingredients, as the MAT
 
 Actor i's loss is -Q_i1 with agent i's action replaced by pi_i(o_i) and the other agents'
 actions taken from the replay batch (MADDPG's centralized critic). Every agent's parameters get
-only its own loss's gradient (losses are summed over agents; the networks share no weight).
+only its own loss's gradient (losses are summed over agents; the networks share no weight),
+except with ``shared_actor`` (beyond the paper): then the n actors are one actor's parameters,
+n equal copies each stepped on the sum of the n gradients.
 
 DAO-MATD3 changes only who acts while collecting (:func:`pick_leader`): once the replay buffer
 is full, every epsilon episodes the pursuer m with the highest mean return over the last epsilon
@@ -94,11 +96,14 @@ def set_lr_factor(agent: MATD3 | StackedMATD3, factor: float) -> None:
 
 
 def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, net: StackedMLP | None = None,
-                  clip: float = 0.0) -> None:
+                  clip: float = 0.0, share: int = 0) -> None:
     """One optimizer step on ``loss``; with ``clip`` > 0, each of ``net``'s networks' gradient
-    first scaled to an L2 norm of at most ``clip``."""
+    first scaled to an L2 norm of at most ``clip``; with ``share`` > 0, each network's gradient
+    the sum over its block of ``share`` networks (parameter sharing, ``shared_actor``)."""
     opt.zero_grad(set_to_none=True)
     loss.backward()
+    if net is not None and share:
+        net.sum_grads_within_blocks_(share)
     if clip and net is not None:
         net.clip_grad_norm_per_group_(clip)
     opt.step()
@@ -131,6 +136,8 @@ class MATD3:
             with torch.no_grad():
                 self.actor.weights[-1].zero_()
                 self.actor.biases[-1].zero_()
+        if cfg.shared_actor:  # one actor for every pursuer: n equal copies, kept equal
+            self.actor.share_within_blocks_(n_agents)
         self.critic = StackedMLP(2 * n_agents, [joint, *hidden, 1], generator=self.gen)
         self.actor_target = StackedMLP(n_agents, [obs_dim, *hidden, 1], out_tanh=True,
                                        skip=actor_skip, residual_bound=bound, prior=actor_prior)
@@ -209,7 +216,7 @@ class MATD3:
             x = torch.cat([joint_obs.expand(n, -1, -1), joint_act], 2)
             q1 = self.critic(x, index=slice(0, n), detach=True)[..., 0]  # [n, B]
             actor_loss = -q1.mean(dim=1).sum()
-            gradient_step(self.actor_opt, actor_loss)
+            gradient_step(self.actor_opt, actor_loss, self.actor, share=n if c.shared_actor else 0)
             self.actor_target.soft_update_from(self.actor, c.tau)
             self.critic_target.soft_update_from(self.critic, c.tau)
             out["actor_loss"] = actor_loss.item()
@@ -448,7 +455,7 @@ class StackedMATD3:
             x = torch.cat([joint_obs[:, None].expand(k, n, bsz, -1), joint_act], 3)
             q1 = self.critic(x.reshape(kn, bsz, -1), index=slice(0, kn), detach=True)[..., 0]
             actor_loss = -q1.mean(dim=1).sum()
-            gradient_step(self.actor_opt, actor_loss)
+            gradient_step(self.actor_opt, actor_loss, self.actor, share=n if c.shared_actor else 0)
             self.actor_target.soft_update_from(self.actor, c.tau)
             self.critic_target.soft_update_from(self.critic, c.tau)
 

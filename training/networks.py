@@ -128,6 +128,27 @@ class StackedMLP(nn.Module):
             g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
 
     @torch.no_grad()
+    def sum_grads_within_blocks_(self, block: int) -> None:
+        """Replace each network's gradient by the sum over its block of ``block`` consecutive
+        networks (groups k block .. k block + block - 1), so that networks which start equal
+        and take the same optimizer steps stay equal: parameter sharing within each block."""
+        if self.groups % block:
+            raise ValueError(f"{self.groups} networks do not split into blocks of {block}")
+        for p in self.parameters():
+            if p.grad is not None:
+                g = p.grad.view(self.groups // block, block, *p.grad.shape[1:])
+                g.copy_(g.sum(1, keepdim=True).expand_as(g))
+
+    @torch.no_grad()
+    def share_within_blocks_(self, block: int) -> None:
+        """Copy the first network of each block of ``block`` consecutive networks to the rest."""
+        if self.groups % block:
+            raise ValueError(f"{self.groups} networks do not split into blocks of {block}")
+        for p in self.parameters():
+            v = p.view(self.groups // block, block, *p.shape[1:])
+            v.copy_(v[:, :1].expand_as(v))
+
+    @torch.no_grad()
     def soft_update_from(self, online: StackedMLP, tau: float) -> None:
         """self <- tau * online + (1 - tau) * self (all groups at once)."""
         for mine, theirs in zip(self.parameters(), online.parameters(), strict=True):

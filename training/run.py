@@ -47,7 +47,15 @@ from training.checkpoint import (
     save_atomic,
     save_training,
 )
-from training.config import Algo, FinalLeader, TrainConfig, config_to_toml, load_config, read_run_config
+from training.config import (
+    Algo,
+    DaoLeaderPick,
+    FinalLeader,
+    TrainConfig,
+    config_to_toml,
+    load_config,
+    read_run_config,
+)
 from training.evaluate import actor_policy
 from training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader, set_lr_factor
 from training.plots import plot_curves
@@ -143,6 +151,7 @@ class Run:
     next_ckpt: int  # episode of the next checkpoint
     t_start: float  # time.perf_counter() when this process started training
     credit: float = 0.0  # gradient steps owed (updates_per_step per transition)
+    pick_due: bool = False  # DAO, dao_leader_pick = "evaluated": a leader pick is owed
     final_eval: dict[str, Any] | None = None  # the last evaluation's metrics row
     best_eval: dict[str, Any] | None = None  # the best-scoring one (policy_best.pt)
     bar: Any = None  # the tqdm progress bar, or None
@@ -262,8 +271,11 @@ def record_step(run: Run, obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray
             run.bar.update(1)
     # DAO (Algorithm 1): once the buffer is full, a new leader every epsilon episodes
     if cfg.algo == "dao-matd3" and st.buffer.full and st.episode // cfg.dao_epsilon > st.dao_period:
-        st.dao_period = st.episode // cfg.dao_epsilon
-        st.leader = pick_leader(np.array(st.recent_returns).reshape(-1, n), cfg.dao_epsilon)
+        if cfg.dao_leader_pick == DaoLeaderPick.EVALUATED:
+            run.pick_due = True  # made by end_of_step on the updated actors, which counts it
+        else:
+            st.dao_period = st.episode // cfg.dao_epsilon
+            st.leader = pick_leader(np.array(st.recent_returns).reshape(-1, n), cfg.dao_epsilon)
     return next_obs
 
 
@@ -292,19 +304,45 @@ def learn(run: Run) -> None:
 def writes_due(run: Run) -> bool:
     """Whether :func:`end_of_step` evaluates or checkpoints now."""
     ep = run.state.episode
-    return ep >= run.next_eval or ep >= run.next_ckpt or ep >= run.cfg.episodes
+    return run.pick_due or ep >= run.next_eval or ep >= run.next_ckpt or ep >= run.cfg.episodes
 
 
 def end_of_step(run: Run, evaluate_fn: Callable[..., dict]) -> bool:
     """After collect and learn: the evaluation and the checkpoint when due (both at the last
     episode), the progress bar. Returns whether the run reached its episode total."""
     done = run.state.episode >= run.cfg.episodes
+    if run.pick_due:
+        pick_leader_by_evaluation(run, evaluate_fn)
     if run.state.episode >= run.next_eval or done:
         evaluate(run, evaluate_fn)
     _show_progress(run)
     if run.state.episode >= run.next_ckpt or done:
         save_checkpoint(run)
     return done
+
+
+def pick_leader_by_evaluation(run: Run, evaluate_fn: Callable[..., dict]) -> int:
+    """DAO with ``dao_leader_pick = "evaluated"`` (beyond the paper): every actor flies every
+    pursuer on ``eval_episodes`` episodes of this pick's own seed (neither ``eval_seed`` nor a
+    training seed), and the best (highest success, then fewer mean steps, then the lower
+    index) becomes the leader. Returns it."""
+    st, cfg = run.state, run.cfg
+    st.dao_period = st.episode // cfg.dao_epsilon
+    seed = _seed_int(run.seed, 5, st.dao_period)
+    scores = []
+    for m in range(run.task.n_pursuers):
+        res = evaluate_fn(run.task, actor_policy(st.agent.actor, m), cfg.eval_episodes, seed=seed,
+                          num_envs=min(cfg.eval_episodes, 100))
+        scores.append(candidate_score(res, m))
+    st.leader, run.pick_due = -max(scores)[2], False
+    return st.leader
+
+
+def candidate_score(res: dict[str, Any], index: int) -> tuple[float, float, int]:
+    """The rank of candidate ``index`` by its evaluation ``res`` (larger is better): highest
+    success, then fewer mean steps of successes, then the lower index."""
+    steps = res["mean_steps_success"]
+    return float(res["success_rate"]), -(steps if steps is not None else math.inf), -index
 
 
 def evaluate(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str, Any]:
@@ -472,8 +510,7 @@ def pick_final_leader(run: Run, path: Path, evaluate_fn: Callable[..., dict]
     for k, m in enumerate(candidates):
         res = evaluate_fn(run.task, actor_policy(actor, m), episodes, seed=cfg.eval_seed,
                           num_envs=min(episodes, 100))
-        steps = res["mean_steps_success"]
-        scores.append((float(res["success_rate"]), -(steps if steps is not None else math.inf), -k))
+        scores.append(candidate_score(res, k))
     best = candidates[-max(scores)[2]]
     successes = [sc[0] for sc, m in zip(scores, candidates, strict=True) if m is not None]
     own = scores[0][0] if candidates[0] is None else None

@@ -239,3 +239,52 @@ def test_the_final_pick_scores_each_candidate_on_final_leader_episodes(
     assert best == leader
     own_expected = scores[0] if algo == "matd3" else None
     assert own == own_expected and successes == scores[len(scores) - 3:]
+
+
+@pytest.mark.slow
+def test_dao_leader_pick_evaluated_leads_with_the_best_actor_on_fresh_episodes(
+        tmp_path: Path) -> None:
+    """A stand-in evaluation scores each policy by its output on fixed observations: at every
+    pick each actor is scored once as leader, on a seed of the pick's own, and the best leads
+    the next episodes (the evaluation that follows records it)."""
+    import csv
+
+    import numpy as np
+
+    from mamtp_mj.evaluation.episodes import evaluate_2d
+    from training.run import train
+
+    task = TaskConfig(max_steps=20)
+    probe = np.random.default_rng(0).uniform(-1, 1, (4, 3, task.obs_dim)).astype(np.float32)
+    calls: list[tuple[int, int, float]] = []
+
+    def fake_eval(task_, policy, episodes, seed=0, **kw):
+        res = evaluate_2d(task_, policy, episodes, seed=seed, **kw)
+        score = float(1.0 / (1.0 + np.abs(policy(probe) - 0.3).sum()))
+        calls.append((seed, episodes, score))
+        return {**res, "success_rate": score}
+
+    # 4 episodes of 20 steps end together; the replay is full after 16 steps: a pick at
+    # every evaluation from the first on
+    cfg = TrainConfig(episodes=16, batch_size=32, replay_size=64, hidden=(8,), num_envs=4,
+                      warmup_steps=64, updates_per_step=0.25, eval_every=2, eval_episodes=2,
+                      checkpoint_every=8, algo="dao-matd3", dao_epsilon=2,
+                      dao_leader_pick="evaluated")
+    train((task, cfg), tmp_path / "run", seed=0, progress=False, evaluate_fn=fake_eval)
+    picks = [c for c in calls if c[0] != cfg.eval_seed]
+    assert picks and len(picks) % 3 == 0 and all(c[1] == cfg.eval_episodes for c in picks)
+    triples = [picks[i:i + 3] for i in range(0, len(picks), 3)]
+    assert all(len({c[0] for c in t}) == 1 for t in triples)  # one seed per pick ...
+    assert len({t[0][0] for t in triples}) == len(triples)  # ... a new one each time
+    chosen = [int(np.argmax([c[2] for c in t])) for t in triples]
+    with open(tmp_path / "run" / "metrics.csv") as fh:
+        leaders = [int(r["leader"]) for r in csv.DictReader(fh)]
+    assert leaders == chosen and len(chosen) == 4, (leaders, chosen)
+
+
+def test_dao_leader_pick_is_refused_for_matd3_in_one_line() -> None:
+    with pytest.raises(TrainConfigError) as err:
+        TrainConfig(algo="matd3", dao_leader_pick="evaluated")
+    assert "dao_leader_pick='evaluated'" in str(err.value) and "dao-matd3" in str(err.value)
+    with pytest.raises(TrainConfigError, match="dao_leader_pick"):
+        TrainConfig(algo="dao-matd3", dao_leader_pick="best")

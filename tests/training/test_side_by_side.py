@@ -115,16 +115,18 @@ def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: 
 
 # ---- whole runs ----
 @pytest.mark.slow
-@pytest.mark.parametrize(("algo", "schedule"), [("matd3", "constant"), ("dao-matd3", "constant"),
-                                                ("matd3", "linear")])
+@pytest.mark.parametrize(("algo", "schedule", "extra"), [
+    ("matd3", "constant", {}), ("dao-matd3", "constant", {}), ("matd3", "linear", {}),
+    ("dao-matd3", "constant", {"dao_leader_pick": "evaluated"}),
+    ("matd3", "constant", {"shared_actor": True})])
 def test_seeds_side_by_side_give_the_runs_they_give_alone(tmp_path: Path, algo: str,
-                                                          schedule: str) -> None:
+                                                          schedule: str, extra: dict) -> None:
     # pursuer-pursuer collisions judged at 0.7 m: episodes end early and unevenly, so the three
     # learners reach their totals at different steps (seed 5 first, all learning by then); a
     # replay of 80 fills after 20 steps: DAO leads from the first evaluations on. The linear
     # schedule steps every 1.2 episodes: learners at other episodes learn at other rates
     cfg = CFG.replace(algo=algo, collision_margin=0.5, replay_size=80, warmup_steps=32,
-                      lr_schedule=schedule)
+                      lr_schedule=schedule, **extra)
     for s in SEEDS:
         train((TASK, cfg), tmp_path / f"alone{s}", seed=s, progress=False)
     side = [tmp_path / f"side{s}" for s in SEEDS]
