@@ -302,7 +302,8 @@ def learn(run: Run) -> None:
 
 
 def writes_due(run: Run) -> bool:
-    """Whether :func:`end_of_step` evaluates or checkpoints now."""
+    """Whether :func:`end_of_step` evaluates, picks DAO's leader by evaluation or checkpoints
+    now (the side-by-side trainer brings the learner's networks up to date first)."""
     ep = run.state.episode
     return run.pick_due or ep >= run.next_eval or ep >= run.next_ckpt or ep >= run.cfg.episodes
 
