@@ -132,21 +132,23 @@ class StackedMLP(nn.Module):
         """Replace each network's gradient by the sum over its block of ``block`` consecutive
         networks (groups k block .. k block + block - 1), so that networks which start equal
         and take the same optimizer steps stay equal: parameter sharing within each block."""
-        if self.groups % block:
-            raise ValueError(f"{self.groups} networks do not split into blocks of {block}")
         for p in self.parameters():
             if p.grad is not None:
-                g = p.grad.view(self.groups // block, block, *p.grad.shape[1:])
+                g = self._blocks(p.grad, block)
                 g.copy_(g.sum(1, keepdim=True).expand_as(g))
 
     @torch.no_grad()
     def share_within_blocks_(self, block: int) -> None:
         """Copy the first network of each block of ``block`` consecutive networks to the rest."""
+        for p in self.parameters():
+            v = self._blocks(p, block)
+            v.copy_(v[:, :1].expand_as(v))
+
+    def _blocks(self, t: torch.Tensor, block: int) -> torch.Tensor:
+        """A [G, ...] tensor viewed as [G / block, block, ...] (a one-line error otherwise)."""
         if self.groups % block:
             raise ValueError(f"{self.groups} networks do not split into blocks of {block}")
-        for p in self.parameters():
-            v = p.view(self.groups // block, block, *p.shape[1:])
-            v.copy_(v[:, :1].expand_as(v))
+        return t.view(self.groups // block, block, *t.shape[1:])
 
     @torch.no_grad()
     def soft_update_from(self, online: StackedMLP, tau: float) -> None:

@@ -330,20 +330,24 @@ def pick_leader_by_evaluation(run: Run, evaluate_fn: Callable[..., dict]) -> int
     st, cfg = run.state, run.cfg
     st.dao_period = st.episode // cfg.dao_epsilon
     seed = _seed_int(run.seed, 5, st.dao_period)
-    scores = []
-    for m in range(run.task.n_pursuers):
-        res = evaluate_fn(run.task, actor_policy(st.agent.actor, m), cfg.eval_episodes, seed=seed,
-                          num_envs=min(cfg.eval_episodes, 100))
-        scores.append(candidate_score(res, m))
+    leaders = list(range(run.task.n_pursuers))
+    scores = score_candidates(run, st.agent.actor, leaders, cfg.eval_episodes, seed, evaluate_fn)
     st.leader, run.pick_due = -max(scores)[2], False
     return st.leader
 
 
-def candidate_score(res: dict[str, Any], index: int) -> tuple[float, float, int]:
-    """The rank of candidate ``index`` by its evaluation ``res`` (larger is better): highest
-    success, then fewer mean steps of successes, then the lower index."""
-    steps = res["mean_steps_success"]
-    return float(res["success_rate"]), -(steps if steps is not None else math.inf), -index
+def score_candidates(run: Run, actor: Any, candidates: list[int | None], episodes: int, seed: int,
+                     evaluate_fn: Callable[..., dict]) -> list[tuple[float, float, int]]:
+    """Each candidate policy of ``actor`` (a leader, or None: every pursuer its own actor) on
+    ``episodes`` episodes of ``seed``, ranked (larger is better) by highest success, then fewer
+    mean steps of successes, then the lower position in ``candidates``."""
+    scores = []
+    for k, m in enumerate(candidates):
+        res = evaluate_fn(run.task, actor_policy(actor, m), episodes, seed=seed,
+                          num_envs=min(episodes, 100))
+        steps = res["mean_steps_success"]
+        scores.append((float(res["success_rate"]), -(steps if steps is not None else math.inf), -k))
+    return scores
 
 
 def evaluate(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str, Any]:
@@ -507,11 +511,7 @@ def pick_final_leader(run: Run, path: Path, evaluate_fn: Callable[..., dict]
     cfg, actor = run.cfg, read_policy(path).actor
     episodes = cfg.final_leader_episodes or cfg.eval_episodes
     candidates = final_candidates(cfg, actor.groups)
-    scores = []
-    for k, m in enumerate(candidates):
-        res = evaluate_fn(run.task, actor_policy(actor, m), episodes, seed=cfg.eval_seed,
-                          num_envs=min(episodes, 100))
-        scores.append(candidate_score(res, k))
+    scores = score_candidates(run, actor, candidates, episodes, cfg.eval_seed, evaluate_fn)
     best = candidates[-max(scores)[2]]
     successes = [sc[0] for sc, m in zip(scores, candidates, strict=True) if m is not None]
     own = scores[0][0] if candidates[0] is None else None
