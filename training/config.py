@@ -146,6 +146,9 @@ class TrainConfig:
     #   beyond the paper, "evaluated": at each pick every actor flies every pursuer on
     #   eval_episodes fresh episodes (a seed of their own, neither eval_seed nor a training
     #   seed) and the best (highest success, then fewer steps) leads
+    n_step: int = 1  # learner-only, beyond the paper: the critics learn on n-step returns, the
+    #   discounted sum of up to n_step rewards, then gamma^m times the target critics' value m
+    #   steps later (training.replay.NStepWindow); 1: one-step targets (the paper)
     shared_actor: bool = False  # beyond the paper, MATD3 only: one actor's parameters shared by
     #   every pursuer (the n actors start equal and every step applies the sum of their
     #   gradients to each, which is parameter sharing); the critics stay per pursuer
@@ -198,7 +201,7 @@ def _validate(c: TrainConfig) -> None:
           "a non-empty list of positive integers")
     check(c, ("episodes", "batch_size", "policy_delay", "num_envs", "dao_epsilon",
               "eval_every", "eval_episodes", "checkpoint_every", "threads",
-              "expl_decay_episodes"), lambda v: v >= 1, "must be at least 1")
+              "expl_decay_episodes", "n_step"), lambda v: v >= 1, "must be at least 1")
     check(c, "replay_size", lambda v: v >= 0, "must be >= 0 (0: the paper's size for the team)")
     if c.replay_size and c.replay_size < c.batch_size:
         _fail("replay_size", c.replay_size, f"must be at least batch_size={c.batch_size}")

@@ -118,7 +118,7 @@ def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: 
 @pytest.mark.parametrize(("algo", "schedule", "extra"), [
     ("matd3", "constant", {}), ("dao-matd3", "constant", {}), ("matd3", "linear", {}),
     ("dao-matd3", "constant", {"dao_leader_pick": "evaluated"}),
-    ("matd3", "constant", {"shared_actor": True})])
+    ("matd3", "constant", {"shared_actor": True}), ("dao-matd3", "constant", {"n_step": 3})])
 def test_seeds_side_by_side_give_the_runs_they_give_alone(tmp_path: Path, algo: str,
                                                           schedule: str, extra: dict) -> None:
     # pursuer-pursuer collisions judged at 0.7 m: episodes end early and unevenly, so the three
