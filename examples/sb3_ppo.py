@@ -57,6 +57,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--n-steps", type=int, default=2048,
                    help="PPO rollout steps per vector entry (SB3's default 2048)")
     p.add_argument("--batch-size", type=int, default=64, help="PPO minibatch size (SB3's default 64)")
+    p.add_argument("--gamma", type=float, default=0.99,
+                   help="PPO's discount (SB3's default 0.99; the paper's MATD3 uses 0.95)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--out", default=None, help="directory to save the SB3 model (ppo_shared.zip) "
                    "and the summary (summary.json) in")
@@ -64,6 +66,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.wall_s is not None and not args.wall_s > 0:
         p.error(f"--wall-s {args.wall_s}: must be a positive number of seconds")
+    if not 0.0 <= args.gamma < 1.0:
+        p.error(f"--gamma {args.gamma}: must be in [0, 1)")
     return args
 
 
@@ -94,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     task = make_task(args.relative_speed, args.task)
     vec = VecMonitor(make_vec_env(task, args.envs))
     model = PPO("MlpPolicy", vec, n_steps=args.n_steps, batch_size=args.batch_size, seed=args.seed,
-                device="cpu", verbose=args.verbose)
+                gamma=args.gamma, device="cpu", verbose=args.verbose)
     start = time.perf_counter()
     model.learn(total_timesteps=args.timesteps, callback=wall_time_limit(args.wall_s))
     train_wall = time.perf_counter() - start
@@ -108,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "train_wall_s": round(train_wall, 1),
         "eval_wall_s": round(eval_wall, 1),
         "wall_limit_s": args.wall_s,
-        "seed": args.seed, "envs": args.envs, "eval_seed": args.eval_seed,
+        "seed": args.seed, "envs": args.envs, "eval_seed": args.eval_seed, "gamma": args.gamma,
         "relative_speed": task.relative_speed,
     })
     if args.out is not None:

@@ -31,14 +31,23 @@ def test_a_few_hundred_steps_train_save_and_print_the_summary(example, tmp_path,
     summary = example.main(["--timesteps", "300", "--envs", "2", "--n-steps", "32", "--batch-size", "64",
                             "--eval-episodes", "4", "--seed", "1", "--out", str(tmp_path)])
     for key in ("episodes", "success_rate", "mean_steps_success", "collision_rate", "timeout_rate",
-                "mean_captures", "timesteps", "train_wall_s"):
+                "mean_captures", "timesteps", "train_wall_s", "gamma"):
         assert key in summary
     assert summary["episodes"] == 4 and summary["timesteps"] >= 300
+    assert summary["gamma"] == 0.99  # SB3's default
     assert 0.0 <= summary["success_rate"] <= 1.0
     assert (tmp_path / "ppo_shared.zip").is_file()
     assert json.loads((tmp_path / "summary.json").read_text())["episodes"] == 4
     printed = capsys.readouterr().out
     assert json.loads(printed)["success_rate"] == summary["success_rate"]
+
+
+@pytest.mark.parametrize("gamma", ["1.0", "-0.1"])
+def test_a_discount_outside_0_1_is_refused_in_one_line(example, gamma, capsys):
+    with pytest.raises(SystemExit):
+        example.parse_args(["--gamma", gamma])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"--gamma {float(gamma)}" in err and "[0, 1)" in err
 
 
 def test_the_default_task_is_the_papers(example):
