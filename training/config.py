@@ -149,6 +149,9 @@ class TrainConfig:
     n_step: int = 1  # learner-only, beyond the paper: the critics learn on n-step returns, the
     #   discounted sum of up to n_step rewards, then gamma^m times the target critics' value m
     #   steps later (training.replay.NStepWindow); 1: one-step targets (the paper)
+    critic_layer_norm: bool = False  # learner-only, beyond the paper: every hidden layer of the
+    #   critics is normalised over its units (a layer norm without learned scale or shift)
+    #   before its ReLU; the actors are unchanged
     shared_actor: bool = False  # beyond the paper, MATD3 only: one actor's parameters shared by
     #   every pursuer (the n actors start equal and every step applies the sum of their
     #   gradients to each, which is parameter sharing); the critics stay per pursuer

@@ -138,10 +138,12 @@ class MATD3:
                 self.actor.biases[-1].zero_()
         if cfg.shared_actor:  # one actor for every pursuer: n equal copies, kept equal
             self.actor.share_within_blocks_(n_agents)
-        self.critic = StackedMLP(2 * n_agents, [joint, *hidden, 1], generator=self.gen)
+        norm = cfg.critic_layer_norm
+        self.critic = StackedMLP(2 * n_agents, [joint, *hidden, 1], generator=self.gen,
+                                 layer_norm=norm)
         self.actor_target = StackedMLP(n_agents, [obs_dim, *hidden, 1], out_tanh=True,
                                        skip=actor_skip, residual_bound=bound, prior=actor_prior)
-        self.critic_target = StackedMLP(2 * n_agents, [joint, *hidden, 1])
+        self.critic_target = StackedMLP(2 * n_agents, [joint, *hidden, 1], layer_norm=norm)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
         for net in (self.actor, self.critic, self.actor_target, self.critic_target):
@@ -332,7 +334,8 @@ class StackedMATD3:
             groups = kn if name.startswith("actor") else 2 * kn
             stacked = StackedMLP(groups, net.sizes, out_tanh=net.out_tanh,
                                  generator=torch.Generator(), skip=flat_skip(net.skip),
-                                 residual_bound=net.residual_bound, prior=net.prior).to(self.device)
+                                 residual_bound=net.residual_bound, prior=net.prior,
+                                 layer_norm=net.layer_norm).to(self.device)
             with torch.no_grad():
                 for mine, *theirs in zip(stacked.parameters(),
                                          *(getattr(a, name).parameters() for a in agents),

@@ -46,8 +46,17 @@ def add_skip(h: torch.Tensor, x: torch.Tensor, pairs: tuple[tuple[int, float], .
     return h if prior is None else h + prior(x)
 
 
+def hidden_activation(h: torch.Tensor, layer_norm: bool) -> torch.Tensor:
+    """ReLU of a hidden pre-activation, after a layer norm (no learned scale or shift) over its
+    units when ``layer_norm``."""
+    if layer_norm:
+        return torch.relu(nn.functional.layer_norm(h, h.shape[-1:]))
+    return torch.relu_(h)
+
+
 class StackedMLP(nn.Module):
-    """G MLPs (ReLU hidden layers, linear output, optional tanh) with stacked weights."""
+    """G MLPs (ReLU hidden layers, linear output, optional tanh) with stacked weights;
+    ``layer_norm``: each hidden layer normalised over its units before the ReLU."""
 
     def __init__(
         self,
@@ -58,9 +67,11 @@ class StackedMLP(nn.Module):
         skip: Sequence[float] | None = None,
         residual_bound: float = 0.0,
         prior: Prior | None = None,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         self.groups = groups
+        self.layer_norm = layer_norm
         self.prior = prior  # fixed (no weights) pre-activation added to the output: x -> [..., 1]
         # with a skip: > 0 bounds the MLP's part of the pre-activation to +-residual_bound
         # (bound * tanh(MLP)); 0 leaves it unbounded
@@ -111,7 +122,7 @@ class StackedMLP(nn.Module):
                 raise ValueError(f"input has {x.shape[0]} groups, the networks {g}")
             h = torch.baddbmm(bs[0], x, ws[0])
         for w, b in zip(ws[1:], bs[1:], strict=True):
-            h = torch.baddbmm(b, torch.relu_(h), w)
+            h = torch.baddbmm(b, hidden_activation(h, self.layer_norm), w)
         h = add_skip(h, x, self.skip, self.residual_bound, self.prior)
         return torch.tanh(h) if self.out_tanh else h
 
@@ -167,6 +178,7 @@ class LoopMLP(nn.Module):
         self.skip = stacked.skip
         self.residual_bound = stacked.residual_bound
         self.prior = stacked.prior
+        self.layer_norm = stacked.layer_norm
         self.nets = nn.ModuleList()
         for g in range(stacked.groups):
             layers = nn.ModuleList()
@@ -186,7 +198,7 @@ class LoopMLP(nn.Module):
             w, b = (lin.weight.detach(), lin.bias.detach()) if detach else (lin.weight, lin.bias)
             h = nn.functional.linear(h, w, b)
             if k < len(layers) - 1:
-                h = torch.relu(h)
+                h = hidden_activation(h, self.layer_norm)
         h = add_skip(h, x, self.skip, self.residual_bound, self.prior)
         return torch.tanh(h) if self.out_tanh else h
 

@@ -288,3 +288,36 @@ def test_dao_leader_pick_is_refused_for_matd3_in_one_line() -> None:
     assert "dao_leader_pick='evaluated'" in str(err.value) and "dao-matd3" in str(err.value)
     with pytest.raises(TrainConfigError, match="dao_leader_pick"):
         TrainConfig(algo="dao-matd3", dao_leader_pick="best")
+
+
+@settings(max_examples=20, deadline=None)
+@given(groups=st.integers(1, 4), seed=st.integers(0, 1000),
+       hidden=st.lists(st.integers(2, 9), min_size=1, max_size=3))
+def test_a_layer_normed_stacked_mlp_is_torchs_mlp_with_layer_norm(groups: int, seed: int,
+                                                                  hidden: list[int]) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    net = StackedMLP(groups, [5, *hidden, 1], generator=gen, layer_norm=True)
+    x = torch.randn(groups, 7, 5, generator=gen) * 3
+    got = net(x)
+    for g in range(groups):  # oracle: torch's Linear, LayerNorm (no affine), ReLU layers
+        layers: list[torch.nn.Module] = []
+        for k, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+            lin = torch.nn.Linear(w.shape[1], w.shape[2])
+            with torch.no_grad():
+                lin.weight.copy_(w[g].T)
+                lin.bias.copy_(b[g, 0])
+            layers.append(lin)
+            if k < len(net.weights) - 1:
+                layers += [torch.nn.LayerNorm(w.shape[2], elementwise_affine=False),
+                           torch.nn.ReLU()]
+        torch.testing.assert_close(got[g], torch.nn.Sequential(*layers)(x[g]),
+                                   rtol=1e-5, atol=1e-6)
+
+
+def test_critic_layer_norm_normalises_the_critics_only() -> None:
+    cfg = TrainConfig(hidden=(8, 8), critic_layer_norm=True)
+    agent = MATD3(3, 6, cfg, seed=0)
+    assert agent.critic.layer_norm and agent.critic_target.layer_norm
+    assert not agent.actor.layer_norm and not agent.actor_target.layer_norm
+    assert set(agent.critic.state_dict()) == set(MATD3(3, 6, TrainConfig(hidden=(8, 8)),
+                                                       seed=0).critic.state_dict())

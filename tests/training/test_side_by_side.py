@@ -82,13 +82,15 @@ def _batch(gen: torch.Generator, b: int, n: int, d: int) -> Batch:
 
 
 # ---- the stacked learner ----
-@pytest.mark.parametrize(("skip", "bound", "clip"),
-                         [(None, 0.0, 0.0), ((7, 2.0, 9, 5.0), 0.25, 0.0), (None, 0.0, 0.5)])
+@pytest.mark.parametrize(("skip", "bound", "clip", "norm"),
+                         [(None, 0.0, 0.0, False), ((7, 2.0, 9, 5.0), 0.25, 0.0, False),
+                          (None, 0.0, 0.5, False), (None, 0.0, 0.0, True)])
 def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: float,
-                                                              clip: float) -> None:
+                                                              clip: float, norm: bool) -> None:
     n, d, k = 3, 12, 3
     cfg = TrainConfig(hidden=(32, 16), batch_size=64, policy_delay=2, tau=0.1,
-                      residual_bound=bound, pn_prior=bound > 0, critic_grad_clip=clip)
+                      residual_bound=bound, pn_prior=bound > 0, critic_grad_clip=clip,
+                      critic_layer_norm=norm)
     alone = [MATD3(n, d, cfg, seed=s, actor_skip=skip) for s in range(k)]
     gen = torch.Generator().manual_seed(0)
     for agent in alone:  # stacked with Adam moments already there

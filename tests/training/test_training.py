@@ -32,13 +32,14 @@ def _batch(gen: torch.Generator, b: int, n: int, d: int) -> Batch:
 
 
 # ---- batched networks == a per-agent loop ----
-@pytest.mark.parametrize(("n", "skip", "bound"), [
-    (1, None, 0.0), (3, None, 0.0), (3, (7, 10.0), 0.0), (3, (7, 2.0, 9, 5.0), 0.5)])
+@pytest.mark.parametrize(("n", "skip", "bound", "norm"), [
+    (1, None, 0.0, False), (3, None, 0.0, False), (3, (7, 10.0), 0.0, False),
+    (3, (7, 2.0, 9, 5.0), 0.5, False), (3, None, 0.0, True)])
 def test_batched_update_equals_per_agent_loop(n: int, skip: tuple[float, ...] | None,
-                                              bound: float) -> None:
+                                              bound: float, norm: bool) -> None:
     d = 8 + 2 * (n - 1)
     cfg = TrainConfig(hidden=(16, 8), batch_size=64, policy_delay=2, tau=0.1,
-                      residual_bound=bound, pn_prior=bound > 0)
+                      residual_bound=bound, pn_prior=bound > 0, critic_layer_norm=norm)
     batched = MATD3(n, d, cfg, seed=4, actor_skip=skip)
     loop = LoopMATD3(batched)
     gen = torch.Generator().manual_seed(0)
