@@ -152,7 +152,7 @@ class Run:
     next_eval: int  # episode of the next evaluation
     next_ckpt: int  # episode of the next checkpoint
     t_start: float  # time.perf_counter() when this process started training
-    window: NStepWindow  # the steps not yet in the replay buffer (n_step > 1)
+    window: NStepWindow  # steps waiting for their n-step sums (none stay when n_step = 1)
     credit: float = 0.0  # gradient steps owed (updates_per_step per transition)
     pick_due: bool = False  # DAO, dao_leader_pick = "evaluated": a leader pick is owed
     final_eval: dict[str, Any] | None = None  # the last evaluation's metrics row

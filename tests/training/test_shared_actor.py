@@ -8,11 +8,11 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from learner_batches import random_batch, step_alone_and_stacked
 
 from training.config import TrainConfig, TrainConfigError
 from training.matd3 import MATD3, StackedMATD3
 from training.networks import StackedMLP
-from training.replay import Batch
 
 
 @settings(max_examples=25, deadline=None)
@@ -53,12 +53,6 @@ def test_equal_copies_stepped_on_summed_gradients_are_one_shared_network() -> No
         assert torch.allclose(mine, theirs.expand_as(mine), atol=1e-5)
 
 
-def _batch(gen: torch.Generator, b: int, n: int, d: int) -> Batch:
-    return Batch(torch.randn(b, n, d, generator=gen), torch.rand(b, n, generator=gen) * 2 - 1,
-                 torch.randn(b, n, generator=gen), torch.randn(b, n, d, generator=gen),
-                 (torch.rand(b, generator=gen) < 0.3).float())
-
-
 def _all_copies_equal(net: StackedMLP) -> bool:
     return all(bool((p == p[:1]).all()) for p in net.parameters())
 
@@ -70,7 +64,7 @@ def test_a_shared_actor_stays_one_actor_through_learning(shared: bool) -> None:
                       shared_actor=shared)
     agent, gen = MATD3(n, d, cfg, seed=1), torch.Generator().manual_seed(0)
     for _ in range(6):
-        agent.update(_batch(gen, 32, n, d))
+        agent.update(random_batch(gen, 32, n, d, reward_std=1.0))
     assert _all_copies_equal(agent.actor) == shared
     assert _all_copies_equal(agent.actor_target) == shared
     assert not _all_copies_equal(agent.critic)  # the critics stay per pursuer
@@ -81,11 +75,7 @@ def test_stacked_learners_share_within_each_learner_only() -> None:
     cfg = TrainConfig(algo="matd3", hidden=(16,), batch_size=32, policy_delay=1, shared_actor=True)
     alone = [MATD3(n, d, cfg, seed=s) for s in range(k)]
     stack, gen = StackedMATD3([copy.deepcopy(a) for a in alone]), torch.Generator().manual_seed(0)
-    for _ in range(4):
-        batches = [_batch(gen, 32, n, d) for _ in range(k)]
-        for agent, batch in zip(alone, batches, strict=True):
-            agent.update(batch)
-        stack.update(batches)
+    step_alone_and_stacked(alone, stack, gen, steps=4, b=32, reward_std=1.0)
     for j in range(k):
         mine, theirs = alone[j].actor.state_dict(), stack.sync(j).actor.state_dict()
         assert all(torch.equal(mine[key], theirs[key]) for key in mine)

@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from learner_batches import random_batch, step_alone_and_stacked
 
 from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.task import TaskConfig
 from training.config import TrainConfig
 from training.matd3 import MATD3, StackedMATD3
-from training.replay import Batch
 from training.run import RunError, train
 from training.side_by_side import train_side_by_side
 
@@ -75,12 +75,6 @@ def _assert_equal_tree(a: Any, b: Any, where: str, exact: bool = True) -> None:
         assert a == b, where
 
 
-def _batch(gen: torch.Generator, b: int, n: int, d: int) -> Batch:
-    return Batch(torch.randn(b, n, d, generator=gen), torch.rand(b, n, generator=gen) * 2 - 1,
-                 torch.randn(b, n, generator=gen) * 10, torch.randn(b, n, d, generator=gen),
-                 (torch.rand(b, generator=gen) < 0.3).float())
-
-
 # ---- the stacked learner ----
 @pytest.mark.parametrize(("skip", "bound", "clip", "norm"),
                          [(None, 0.0, 0.0, False), ((7, 2.0, 9, 5.0), 0.25, 0.0, False),
@@ -94,14 +88,10 @@ def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: 
     alone = [MATD3(n, d, cfg, seed=s, actor_skip=skip) for s in range(k)]
     gen = torch.Generator().manual_seed(0)
     for agent in alone:  # stacked with Adam moments already there
-        agent.update(_batch(gen, 64, n, d))
+        agent.update(random_batch(gen, 64, n, d))
     side = [copy.deepcopy(a) for a in alone]
     stack = StackedMATD3(side)
-    for _ in range(5):
-        batches = [_batch(gen, 64, n, d) for _ in range(k)]
-        for agent, batch in zip(alone, batches, strict=True):
-            agent.update(batch)
-        stack.update(batches)
+    step_alone_and_stacked(alone, stack, gen, steps=5, b=64)
     for j in range(k):
         # bit for bit, but with clipping: the per-network norms are sums whose rounding
         # depends on the tensor shapes (float tolerance)

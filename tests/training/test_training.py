@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from learner_batches import random_batch
 
 from mamtp_mj.task import TaskConfig
 from training.checkpoint import save_atomic
@@ -25,12 +26,6 @@ TINY = TrainConfig(
 )
 
 
-def _batch(gen: torch.Generator, b: int, n: int, d: int) -> Batch:
-    return Batch(torch.randn(b, n, d, generator=gen), torch.rand(b, n, generator=gen) * 2 - 1,
-                 torch.randn(b, n, generator=gen) * 10, torch.randn(b, n, d, generator=gen),
-                 (torch.rand(b, generator=gen) < 0.3).float())
-
-
 # ---- batched networks == a per-agent loop ----
 @pytest.mark.parametrize(("n", "skip", "bound", "norm"), [
     (1, None, 0.0, False), (3, None, 0.0, False), (3, (7, 10.0), 0.0, False),
@@ -44,7 +39,7 @@ def test_batched_update_equals_per_agent_loop(n: int, skip: tuple[float, ...] | 
     loop = LoopMATD3(batched)
     gen = torch.Generator().manual_seed(0)
     for _ in range(4):  # two critic-only and two critic + actor + target steps
-        batch, noise = _batch(gen, 64, n, d), batched.smoothing_noise(64)
+        batch, noise = random_batch(gen, 64, n, d), batched.smoothing_noise(64)
         a, b = batched.update(batch, noise), loop.update(batch, noise)
         assert a.keys() == b.keys()
         for key in a:
@@ -76,7 +71,7 @@ def test_cuda_update_matches_cpu_up_to_float_noise() -> None:
     gpu = MATD3(3, 12, cfg.replace(device="cuda"), seed=4)
     gen = torch.Generator().manual_seed(0)
     for _ in range(4):
-        batch, noise = _batch(gen, 64, 3, 12), cpu.smoothing_noise(64)
+        batch, noise = random_batch(gen, 64, 3, 12), cpu.smoothing_noise(64)
         gpu.smoothing_noise(64)  # keep the two streams in step
         a = cpu.update(batch, noise)
         b = gpu.update(Batch(*(t.cuda() for t in batch)), noise.cuda())
@@ -173,10 +168,10 @@ def test_actor_step_moves_only_actors_and_critic_step_only_critics() -> None:
     agent = MATD3(2, 10, cfg, seed=0)
     gen = torch.Generator().manual_seed(1)
     actor0 = [p.detach().clone() for p in agent.actor.parameters()]
-    agent.update(_batch(gen, 16, 2, 10))  # critic step only (delay 2)
+    agent.update(random_batch(gen, 16, 2, 10))  # critic step only (delay 2)
     assert all(torch.equal(a, p) for a, p in zip(actor0, agent.actor.parameters(), strict=True))
     critic1 = [p.detach().clone() for p in agent.critic.parameters()]
-    agent.update(_batch(gen, 16, 2, 10))
+    agent.update(random_batch(gen, 16, 2, 10))
     assert not all(torch.equal(a, p) for a, p in zip(actor0, agent.actor.parameters(),
                                                      strict=True))
     assert not all(torch.equal(a, p) for a, p in zip(critic1, agent.critic.parameters(),
