@@ -111,6 +111,13 @@ def policy_payload(agent: MATD3, cfg: TrainConfig, task: TaskConfig, leader: int
     }
 
 
+def snapshots(run_dir: str | Path) -> list[tuple[int, Path]]:
+    """(episode, path) of each evaluated policy a run kept (``snapshots/policy_epNNNNNN.pt``),
+    oldest first."""
+    paths = sorted((Path(run_dir) / "snapshots").glob("policy_ep*.pt"))
+    return [(int(p.stem.removeprefix("policy_ep")), p) for p in paths]
+
+
 def averaged_policy(snapshots: Sequence[str | Path]) -> dict[str, Any]:
     """A policy file's content whose actor weights are the mean of those of ``snapshots``
     (policy files of one run, oldest first); the rest (leader, episode, ...) is the last's,

@@ -46,6 +46,7 @@ from training.checkpoint import (
     restore_training,
     save_atomic,
     save_training,
+    snapshots,
 )
 from training.config import (
     Algo,
@@ -334,19 +335,19 @@ def pick_leader_by_evaluation(run: Run, evaluate_fn: Callable[..., dict]) -> int
     st.dao_period = st.episode // cfg.dao_epsilon
     seed = _seed_int(run.seed, 5, st.dao_period)
     leaders = list(range(run.task.n_pursuers))
-    scores = score_candidates(run, st.agent.actor, leaders, cfg.eval_episodes, seed, evaluate_fn)
+    scores = score_candidates(run.task, st.agent.actor, leaders, cfg.eval_episodes, seed, evaluate_fn)
     st.leader, run.pick_due = -max(scores)[2], False
     return st.leader
 
 
-def score_candidates(run: Run, actor: Any, candidates: list[int | None], episodes: int, seed: int,
+def score_candidates(task: TaskConfig, actor: Any, candidates: list[int | None], episodes: int, seed: int,
                      evaluate_fn: Callable[..., dict]) -> list[tuple[float, float, int]]:
     """Each candidate policy of ``actor`` (a leader, or None: every pursuer its own actor) on
     ``episodes`` episodes of ``seed``, ranked (larger is better) by highest success, then fewer
     mean steps of successes, then the lower position in ``candidates``."""
     scores = []
     for k, m in enumerate(candidates):
-        res = evaluate_fn(run.task, actor_policy(actor, m), episodes, seed=seed,
+        res = evaluate_fn(task, actor_policy(actor, m), episodes, seed=seed,
                           num_envs=min(episodes, 100))
         steps = res["mean_steps_success"]
         scores.append((float(res["success_rate"]), -(steps if steps is not None else math.inf), -k))
@@ -464,36 +465,50 @@ def finish(run: Run, report: bool = False, evaluate_fn: Callable[..., dict] | No
 
 
 def average_final_policy(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str, Any] | None:
-    """With ``average_last``: ``policy.pt`` becomes the weight average of the snapshots of the
-    last ``average_last`` of the run's episodes (the last policy among them); with
-    ``final_leader = "evaluated"`` (DAO) its leader becomes the actor that does best as leader
-    (:func:`pick_final_leader`). Returns the final policy's evaluation (the run's evaluation
-    episodes) with the episodes averaged and the leaders' evaluations; None with neither."""
+    """With ``average_last`` or ``final_leader = "evaluated"``: ``policy.pt`` becomes what the
+    run delivers (:func:`deliver`). Returns its evaluation (the run's evaluation episodes) with
+    the episodes averaged and the leaders' evaluations; None with neither option."""
     st, cfg = run.state, run.cfg
-    picks = cfg.final_leader == FinalLeader.EVALUATED
-    if not cfg.average_last and not picks:
+    if not cfg.average_last and cfg.final_leader != FinalLeader.EVALUATED:
         return None
     path = run.run_dir / "policy.pt"
-    if cfg.average_last:
-        since = (1.0 - cfg.average_last) * st.episode
-        snaps = sorted((run.run_dir / "snapshots").glob("policy_ep*.pt"))
-        chosen = [p for p in snaps if since <= int(p.stem.removeprefix("policy_ep")) <= st.episode]
-        save_atomic(averaged_policy(chosen), path)
-    payload = torch.load(path, weights_only=True)
-    out: dict[str, Any] = {"episode": int(st.episode)}
-    if picks:
-        leader, out["leader_success"], own = pick_final_leader(run, path, evaluate_fn)
-        payload["leader"] = -1 if leader is None else leader
-        if own is not None:
-            out["own_actors_success"] = own
-        save_atomic(payload, path)
+    out: dict[str, Any] = {"episode": int(st.episode),
+                           **deliver(path, run.run_dir, st.episode, run.task, cfg, evaluate_fn)}
     policy = read_policy(path)
     res = evaluate_fn(run.task, actor_policy(policy.actor, policy.leader), cfg.eval_episodes,
                       seed=cfg.eval_seed, num_envs=min(cfg.eval_episodes, 100))
     out.update(success_rate=float(res["success_rate"]), mean_steps_success=res["mean_steps_success"],
-               leader=int(payload["leader"]))
-    if "averaged_episodes" in payload:
-        out["averaged_episodes"] = payload["averaged_episodes"]
+               leader=-1 if policy.leader is None else policy.leader)
+    averaged = torch.load(path, weights_only=True).get("averaged_episodes")
+    if averaged is not None:
+        out["averaged_episodes"] = averaged
+    return out
+
+
+def averaged_snapshots(run_dir: Path, episode: int, average_last: float) -> list[Path]:
+    """The snapshots ``average_last`` averages for a run of ``episode`` episodes: those of
+    episodes (1 - average_last) x episode to episode, oldest first."""
+    since = (1.0 - average_last) * episode
+    return [p for e, p in snapshots(run_dir) if since <= e <= episode]
+
+
+def deliver(path: Path, run_dir: Path, episode: int, task: TaskConfig, cfg: TrainConfig,
+            evaluate_fn: Callable[..., dict]) -> dict[str, Any]:
+    """Make policy file ``path`` the policy that run ``run_dir`` delivers after ``episode``
+    episodes, from its snapshots: with ``average_last`` their weight average
+    (:func:`averaged_snapshots`; else ``path`` as it is), with ``final_leader = "evaluated"``
+    its leader picked (:func:`pick_final_leader`). Returns the pick's ``leader_success`` (and
+    MATD3's ``own_actors_success``); {} without a pick."""
+    if cfg.average_last:
+        save_atomic(averaged_policy(averaged_snapshots(run_dir, episode, cfg.average_last)), path)
+    out: dict[str, Any] = {}
+    if cfg.final_leader == FinalLeader.EVALUATED:
+        payload = torch.load(path, weights_only=True)
+        leader, out["leader_success"], own = pick_final_leader(task, cfg, path, evaluate_fn)
+        payload["leader"] = -1 if leader is None else leader
+        if own is not None:
+            out["own_actors_success"] = own
+        save_atomic(payload, path)
     return out
 
 
@@ -503,7 +518,8 @@ def final_candidates(cfg: TrainConfig, groups: int) -> list[int | None]:
     return ([] if cfg.algo == Algo.DAO_MATD3 else [None]) + list(range(groups))
 
 
-def pick_final_leader(run: Run, path: Path, evaluate_fn: Callable[..., dict]
+def pick_final_leader(task: TaskConfig, cfg: TrainConfig, path: Path,
+                      evaluate_fn: Callable[..., dict]
                       ) -> tuple[int | None, list[float], float | None]:
     """The best candidate policy of policy file ``path`` on ``final_leader_episodes`` (0:
     ``eval_episodes``) episodes of the run's evaluation seed: each actor as every pursuer's
@@ -511,10 +527,10 @@ def pick_final_leader(run: Run, path: Path, evaluate_fn: Callable[..., dict]
     whose final policy always has a leader). Highest success, then fewer mean steps, then the
     lower index (own actors first). Returns (leader, each actor's success as leader, the own
     actors' success or None)."""
-    cfg, actor = run.cfg, read_policy(path).actor
+    actor = read_policy(path).actor
     episodes = cfg.final_leader_episodes or cfg.eval_episodes
     candidates = final_candidates(cfg, actor.groups)
-    scores = score_candidates(run, actor, candidates, episodes, cfg.eval_seed, evaluate_fn)
+    scores = score_candidates(task, actor, candidates, episodes, cfg.eval_seed, evaluate_fn)
     best = candidates[-max(scores)[2]]
     successes = [sc[0] for sc, m in zip(scores, candidates, strict=True) if m is not None]
     own = scores[0][0] if candidates[0] is None else None

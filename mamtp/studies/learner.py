@@ -4,7 +4,8 @@ their final and best policies on one set of evaluation episodes (docs/training.m
 
     python -m mamtp.studies.learner configs/train/3v3_matd3.toml --out runs/learner/base \
         --seeds 10,11,12 [--set train.FIELD=VALUE]... [--set task.FIELD=VALUE]... \
-        [--episodes N] [--eval-episodes 500] [--eval-seed 7] [--leaders] [--snapshot-band]
+        [--episodes N] [--eval-episodes 500] [--eval-seed 7] [--leaders] [--snapshot-band] \
+        [--delivered-band]
 
 Writes ``OUT/seed<k>/`` (the run folders), ``OUT/band.png`` (the seeds' learning curves) and
 ``OUT/summary.json``: per seed the best and the
@@ -15,7 +16,10 @@ training (the std over seeds at each evaluation, averaged; and the largest). Wit
 ``--leaders`` also each actor of the final policy as leader (MATD3: and every pursuer its own
 actor): on the study's episodes and on 100 and 500 episodes of ``train.eval_seed`` (what
 ``final_leader = "evaluated"`` picks by); with ``--snapshot-band`` the band again from the last
-half's snapshots, each evaluated on the study's episodes (``snapshot_band``).
+half's snapshots, each evaluated on the study's episodes (``snapshot_band``); with
+``--delivered-band`` the band of what the runs deliver (``delivered_band``): at each evaluation
+of the last half, the policy a run stopped there would deliver (weight average, final pick),
+kept in ``OUT/delivered/`` and drawn in ``OUT/delivered.png``.
 A rerun with the same ``--out`` resumes unfinished runs and re-evaluates.
 """
 
@@ -32,7 +36,8 @@ import numpy as np
 from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.files import check_output_dir, write_text_atomic
 from mamtp_mj.task import parse_overrides, parse_value, task_from_dict
-from training.config import load_config, train_from_dict
+from training.checkpoint import snapshots
+from training.config import load_config, read_run_config, train_from_dict
 from training.evaluate import load_policy
 
 EVAL_SEED = 7  # the study's evaluation episodes: neither a training nor train.eval_seed
@@ -74,22 +79,59 @@ def band(dirs: list[Path]) -> dict[str, float]:
             "within_run_std_mean": float(within.mean()), "late_evals": int(late.sum())}
 
 
+def late(run_dir: Path) -> list[tuple[int, Path]]:
+    """(episode, path) of a run's snapshots of the last half, as :func:`band` takes them."""
+    snaps = snapshots(run_dir)
+    return [(e, p) for e, p in snaps if e >= snaps[-1][0] / 2]
+
+
 def snapshot_band(dirs: list[Path], task: Any, episodes: int, seed: int) -> dict[str, Any]:
     """The band of :func:`band` measured again on the evaluated policies themselves: each
     run's snapshots of the last half (``snapshots/policy_ep*.pt``, the policies the trainer
     evaluated) on ``episodes`` episodes of ``seed``, so that the trainer's own evaluation
     noise (``eval_episodes``, 100 by default) drops out. Snapshots are matched by rank."""
-    runs = []
-    for d in dirs:
-        snaps = sorted((d / "snapshots").glob("policy_ep*.pt"))
-        eps = [int(p.stem.removeprefix("policy_ep")) for p in snaps]
-        runs.append([p for p, e in zip(snaps, eps, strict=True) if e >= eps[-1] / 2])
+    runs = [[p for _, p in late(d)] for d in dirs]
     n = min(len(r) for r in runs)
     succ = np.array([[evaluate_policy(p, task, episodes, seed)["success_rate"] for p in r[-n:]]
                      for r in runs])
     std = succ.std(axis=0)
     return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max()),
             "late_snapshots": n, "success": succ.tolist()}
+
+
+def delivered_band(dirs: list[Path], out: Path, task: Any, episodes: int, seed: int
+                   ) -> dict[str, Any]:
+    """The band of the policies the runs deliver: for each evaluation of the last half, the
+    policy a run stopped there would deliver (``training.run.deliver``: the weight average of
+    its snapshots, the final leader picked), written to ``out/seed<k>/policy_epNNNNNN.pt``
+    (kept: a rerun evaluates them again) and evaluated on ``episodes`` episodes of ``seed``
+    of ``task``. Each run delivers by its own ``config.toml``. Matched by rank, as
+    :func:`snapshot_band`."""
+    import shutil
+
+    from training.run import deliver
+
+    runs = []
+    for d in dirs:
+        own_task, cfg = read_run_config(d / "config.toml")
+        made = []
+        for e, snap in late(d):
+            path = out / d.name / f"policy_ep{e:06d}.pt"
+            if not path.is_file():
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(".tmp")
+                shutil.copyfile(snap, tmp)  # the policy as it is, where nothing is averaged
+                deliver(tmp, d, e, own_task, cfg, evaluate_2d)
+                tmp.replace(path)
+            made.append(evaluate_policy(path, task, episodes, seed))
+        runs.append(made)
+    n = min(len(r) for r in runs)
+    succ = np.array([[m["success_rate"] for m in r[-n:]] for r in runs])
+    steps = [[m["mean_steps_success"] for m in r[-n:]] for r in runs]
+    std = succ.std(axis=0)
+    return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max()),
+            "late_snapshots": n, "episodes": [e for e, _ in late(dirs[0])][-n:],
+            "success": succ.tolist(), "mean_steps_success": steps}
 
 
 def plot_band(groups: dict[str, list[Path]], path: Path, title: str = "") -> Path:
@@ -117,6 +159,41 @@ def plot_band(groups: dict[str, list[Path]], path: Path, title: str = "") -> Pat
     ax.set(xlabel="training episode", ylabel="evaluation success rate", ylim=(-0.02, 1.02),
            title=title)
     ax.legend(loc="lower right")
+    return save_figure(fig, path, dpi=120)
+
+
+def plot_delivered(dirs: list[Path], delivered: dict[str, Any], path: Path, title: str = ""
+                   ) -> Path:
+    """``path`` (PNG): per seed, the success (left) and mean steps of successes (right) of the
+    policy a run stopped at each late evaluation delivers (``delivered``, from
+    :func:`delivered_band`), beside the trainer's own evaluation success (thin, dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mamtp_mj.files import save_figure
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10.0, 4.0))
+    eps = delivered["episodes"]
+    for k, (d, succ, steps) in enumerate(zip(dirs, delivered["success"],
+                                             delivered["mean_steps_success"], strict=True)):
+        colour = f"C{k}"
+        online_eps, online = curves(d)
+        keep = online_eps >= eps[0]
+        left.plot(online_eps[keep], online[keep], color=colour, lw=0.8, ls="--", alpha=0.6)
+        left.plot(eps, succ, color=colour, lw=2.0, marker="o", label=f"{d.name}, delivered")
+        right.plot(eps, [np.nan if v is None else v for v in steps], color=colour, lw=2.0,
+                   marker="o", label=d.name)
+    left.plot([], [], color="0.4", lw=0.8, ls="--", label="the trainer's evaluation (online)")
+    left.set(xlabel="run stopped at episode", ylabel="success rate", ylim=(-0.02, 1.02),
+             title="success")
+    right.set(xlabel="run stopped at episode", ylabel="mean steps of successes",
+              title="steps of the delivered policy")
+    left.legend(loc="lower left", fontsize=8)
+    right.legend(loc="upper left", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
     return save_figure(fig, path, dpi=120)
 
 
@@ -167,6 +244,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-seed", type=int, default=EVAL_SEED)
     p.add_argument("--snapshot-band", action="store_true",
                    help="also the band of the last half's snapshots on the study's episodes")
+    p.add_argument("--delivered-band", action="store_true",
+                   help="also the band of the policies the runs would deliver at each late "
+                        "evaluation (OUT/delivered/)")
     p.add_argument("--leaders", action="store_true",
                    help="also score each actor of the final policy as leader (MATD3: and its own actors)")
     args = p.parse_args(argv)
@@ -208,9 +288,16 @@ def main(argv: list[str] | None = None) -> None:
                **band(dirs)}
     if args.snapshot_band:
         summary["snapshot_band"] = snapshot_band(dirs, task, args.eval_episodes, args.eval_seed)
+    if args.delivered_band:
+        summary["delivered_band"] = delivered_band(dirs, Path(out) / "delivered", task,
+                                                   args.eval_episodes, args.eval_seed)
     write_text_atomic(Path(out) / "summary.json", json.dumps(summary, indent=2, default=float))
     plot_band({Path(args.config).stem: dirs}, Path(out) / "band.png",
               f"{Path(args.config).name} {' '.join(args.sets)}".strip())
+    if args.delivered_band:
+        plot_delivered(dirs, summary["delivered_band"], Path(out) / "delivered.png",
+                       f"{Path(args.config).name} {' '.join(args.sets)}".strip()
+                       + ": what each run delivers")
     print(json.dumps({k: v for k, v in summary.items() if k != "per_seed"}, default=float))
 
 

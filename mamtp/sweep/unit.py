@@ -188,17 +188,18 @@ def _policy_files(unit: Unit) -> list[tuple[str, str]]:
 def evaluate_snapshots(unit: Unit, task: TaskConfig) -> dict[str, dict[str, Any]]:
     """Every evaluated policy of the training (``snapshots/policy_epNNNNNN.pt``) on the
     ``snapshots`` sims: ``{episode: {sim: report}}`` (the reports without their task)."""
+    from training.checkpoint import snapshots
     from training.evaluate import load_policy
 
     sims = unit.settings.get("snapshots") or []
     if not sims or unit.learner == Learner.PPO:
         return {}
     out = {}
-    for path in sorted((unit.run_dir / "snapshots").glob("policy_ep*.pt")):
+    for episode, path in snapshots(unit.run_dir):
         shown = _in_sweep(unit, path)
         reports = _evaluate(task, load_policy(path, task), f"checkpoint {shown}", shown,
                             unit.settings, sims)
-        out[str(int(path.stem.removeprefix("policy_ep")))] = {
+        out[str(episode)] = {
             sim: {k: v for k, v in r.items() if k != "task"} for sim, r in reports.items()}
     return out
 

@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mamtp.studies import learner
@@ -128,3 +129,33 @@ def test_snapshot_band_evaluates_each_late_snapshot_on_the_studys_episodes(
     assert got["success"] == [[0.04, 0.08], [0.54, 0.58]]
     assert math.isclose(got["band_std_max"], 0.25) and math.isclose(got["band_std_mean"], 0.25)
     assert ("policy_ep000008.pt", 6, learner.EVAL_SEED) in calls
+
+
+@pytest.mark.slow
+def test_the_delivered_band_rebuilds_what_each_run_delivers(tmp_path: Path) -> None:
+    """``--delivered-band`` on a DAO study with the weight average and the final pick: the
+    policy it rebuilds at a run's last episode is the run's own ``policy.pt`` (weights and
+    leader), one policy per late evaluation, each evaluated on the study's episodes."""
+    import torch
+
+    cfg = tmp_path / "tiny_dao.toml"
+    cfg.write_text(TOML.replace('algo = "matd3"', 'algo = "dao-matd3"\ndao_epsilon = 2\n'
+                                'average_last = 0.5\nfinal_leader = "evaluated"')
+                   .replace("episodes = 8", "episodes = 12"))
+    out = tmp_path / "study"
+    learner.main([str(cfg), "--out", str(out), "--seeds", "3,4", "--eval-episodes", "6",
+                  "--delivered-band"])
+    got = json.loads((out / "summary.json").read_text())["delivered_band"]
+    assert (out / "delivered.png").stat().st_size > 10_000
+    assert got["episodes"] == [8, 12] and got["late_snapshots"] == 2  # evaluations at 4, 8, 12
+    assert len(got["success"]) == len(got["mean_steps_success"]) == 2
+    for seed in (3, 4):
+        made = torch.load(out / "delivered" / f"seed{seed}" / "policy_ep000012.pt",
+                          weights_only=True)
+        run = torch.load(out / f"seed{seed}" / "policy.pt", weights_only=True)
+        assert made["leader"] == run["leader"]
+        assert made["averaged_episodes"] == run["averaged_episodes"] == [8, 12]
+        for key, value in run["actor"].items():
+            assert torch.equal(made["actor"][key], value)
+    std = np.array(got["success"]).std(axis=0)
+    assert math.isclose(got["band_std_max"], std.max())

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from mamtp_mj.task import TaskConfig
@@ -234,7 +234,7 @@ def test_the_final_pick_scores_each_candidate_on_final_leader_episodes(
         calls.append((episodes, seed))
         return {"success_rate": scores[len(calls) - 1], "mean_steps_success": 10.0}
 
-    best, successes, own = pick_final_leader(run, path, fake_eval)
+    best, successes, own = pick_final_leader(run.task, cfg, path, fake_eval)
     assert calls == [(expected, 5)] * len(scores)
     assert best == leader
     own_expected = scores[0] if algo == "matd3" else None
@@ -293,16 +293,19 @@ def test_dao_leader_pick_is_refused_for_matd3_in_one_line() -> None:
 @settings(max_examples=20, deadline=None)
 @given(groups=st.integers(1, 4), seed=st.integers(0, 1000),
        hidden=st.lists(st.integers(2, 9), min_size=1, max_size=3))
+@example(groups=4, seed=2, hidden=[2])  # two nearly equal units: failed in float32
 def test_a_layer_normed_stacked_mlp_is_torchs_mlp_with_layer_norm(groups: int, seed: int,
                                                                   hidden: list[int]) -> None:
     gen = torch.Generator().manual_seed(seed)
-    net = StackedMLP(groups, [5, *hidden, 1], generator=gen, layer_norm=True)
-    x = torch.randn(groups, 7, 5, generator=gen) * 3
+    net = StackedMLP(groups, [5, *hidden, 1], generator=gen, layer_norm=True).double()
+    # float64: where a layer's few units nearly agree, the norm divides by a small std and
+    # float32 rounding differences between the two computations grow past any tight tolerance
+    x = torch.randn(groups, 7, 5, generator=gen, dtype=torch.float64) * 3
     got = net(x)
     for g in range(groups):  # oracle: torch's Linear, LayerNorm (no affine), ReLU layers
         layers: list[torch.nn.Module] = []
         for k, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
-            lin = torch.nn.Linear(w.shape[1], w.shape[2])
+            lin = torch.nn.Linear(w.shape[1], w.shape[2], dtype=torch.float64)
             with torch.no_grad():
                 lin.weight.copy_(w[g].T)
                 lin.bias.copy_(b[g, 0])
@@ -311,7 +314,7 @@ def test_a_layer_normed_stacked_mlp_is_torchs_mlp_with_layer_norm(groups: int, s
                 layers += [torch.nn.LayerNorm(w.shape[2], elementwise_affine=False),
                            torch.nn.ReLU()]
         torch.testing.assert_close(got[g], torch.nn.Sequential(*layers)(x[g]),
-                                   rtol=1e-5, atol=1e-6)
+                                   rtol=1e-9, atol=1e-12)
 
 
 def test_critic_layer_norm_normalises_the_critics_only() -> None:
@@ -321,3 +324,20 @@ def test_critic_layer_norm_normalises_the_critics_only() -> None:
     assert not agent.actor.layer_norm and not agent.actor_target.layer_norm
     assert set(agent.critic.state_dict()) == set(MATD3(3, 6, TrainConfig(hidden=(8, 8)),
                                                        seed=0).critic.state_dict())
+
+
+@pytest.mark.parametrize(("episode", "average_last", "expected"), [
+    (1500, 0.5, [800, 900, 1000, 1100, 1200, 1301, 1400, 1500]),  # 750 to 1500
+    (800, 0.5, [400, 500, 600, 700, 800]),  # a run stopped earlier: its own last half
+    (1000, 0.2, [800, 900, 1000]),
+    (900, 1.0, [100, 200, 301, 400, 500, 600, 700, 800, 900]),
+])
+def test_averaged_snapshots_are_those_of_the_last_fraction_of_a_run_of_that_length(
+        tmp_path: Path, episode: int, average_last: float, expected: list[int]) -> None:
+    from training.run import averaged_snapshots
+
+    (tmp_path / "snapshots").mkdir()
+    for e in [100, 200, 301, 400, 500, 600, 700, 800, 900, 1000, 1100, 1200, 1301, 1400, 1500]:
+        (tmp_path / "snapshots" / f"policy_ep{e:06d}.pt").touch()
+    got = averaged_snapshots(tmp_path, episode, average_last)
+    assert [int(p.stem.removeprefix("policy_ep")) for p in got] == expected
