@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from mamtp_mj.evaluation.episodes import evaluate_2d
-from mamtp_mj.files import check_output_dir, write_text_atomic
+from mamtp_mj.files import atomic_output, check_output_dir, write_text_atomic
 from mamtp_mj.task import parse_overrides, parse_value, task_from_dict
 from training.checkpoint import snapshots
 from training.config import load_config, read_run_config, train_from_dict
@@ -118,11 +118,9 @@ def delivered_band(dirs: list[Path], out: Path, task: Any, episodes: int, seed: 
         for e, snap in late(d):
             path = out / d.name / f"policy_ep{e:06d}.pt"
             if not path.is_file():
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(".tmp")
-                shutil.copyfile(snap, tmp)  # the policy as it is, where nothing is averaged
-                deliver(tmp, d, e, own_task, cfg, evaluate_2d)
-                tmp.replace(path)
+                with atomic_output(path) as tmp:
+                    shutil.copyfile(snap, tmp)  # the policy as it is, where nothing is averaged
+                    deliver(tmp, d, e, own_task, cfg, evaluate_2d)
             made.append(evaluate_policy(path, task, episodes, seed))
         runs.append(made)
     n = min(len(r) for r in runs)
