@@ -50,6 +50,13 @@ class FinalLeader(StrEnum):
     EVALUATED = "evaluated"  # each actor evaluated as leader on the run's evaluation episodes
 
 
+class FinalLeaderBy(StrEnum):
+    """What ``final_leader = "evaluated"`` ranks the candidates by (learner-only)."""
+
+    SUCCESS = "success"  # the highest success, then fewer mean steps of successes
+    SCORE = "score"  # the model-selection score of policy_best.pt: success - 0.5 steps / max_steps
+
+
 class DaoLeaderPick(StrEnum):
     """How DAO-MATD3 picks its leader every ``dao_epsilon`` episodes during training."""
 
@@ -142,6 +149,9 @@ class TrainConfig:
     #   episodes (MATD3, beyond the paper: also every pursuer its own actor as a candidate)
     final_leader_episodes: int = 0  # learner-only, with final_leader = "evaluated": the episodes
     #   (of eval_seed) each actor is scored on as leader; 0: eval_episodes
+    final_leader_by: FinalLeaderBy = FinalLeaderBy.SUCCESS  # learner-only, with final_leader =
+    #   "evaluated": rank the candidates by "success" (then fewer steps) or by "score", the
+    #   model-selection score of policy_best.pt (success - 0.5 mean steps / max_steps)
     dao_leader_pick: DaoLeaderPick = DaoLeaderPick.RETURNS  # DAO: "returns" (Algorithm 1) or,
     #   beyond the paper, "evaluated": at each pick every actor flies every pursuer on
     #   eval_episodes fresh episodes (a seed of their own, neither eval_seed nor a training
@@ -225,6 +235,9 @@ def _validate(c: TrainConfig) -> None:
     if c.final_leader_episodes and c.final_leader != FinalLeader.EVALUATED:
         _fail("final_leader_episodes", c.final_leader_episodes,
               "sets how final_leader = 'evaluated' picks: set it too (or leave this at 0)")
+    if c.final_leader_by != FinalLeaderBy.SUCCESS and c.final_leader != FinalLeader.EVALUATED:
+        _fail("final_leader_by", str(c.final_leader_by),
+              "sets how final_leader = 'evaluated' picks: set it too (or leave this 'success')")
     if c.dao_leader_pick != DaoLeaderPick.RETURNS and c.algo != Algo.DAO_MATD3:
         _fail("dao_leader_pick", str(c.dao_leader_pick), "picks DAO's leader: set algo = "
               "'dao-matd3' (or leave it 'returns')")

@@ -52,6 +52,7 @@ from training.config import (
     Algo,
     DaoLeaderPick,
     FinalLeader,
+    FinalLeaderBy,
     TrainConfig,
     config_to_toml,
     load_config,
@@ -335,23 +336,30 @@ def pick_leader_by_evaluation(run: Run, evaluate_fn: Callable[..., dict]) -> int
     st.dao_period = st.episode // cfg.dao_epsilon
     seed = _seed_int(run.seed, 5, st.dao_period)
     leaders = list(range(run.task.n_pursuers))
-    scores = score_candidates(run.task, st.agent.actor, leaders, cfg.eval_episodes, seed, evaluate_fn)
-    st.leader, run.pick_due = -max(scores)[2], False
+    best, _ = score_candidates(run.task, st.agent.actor, leaders, cfg.eval_episodes, seed,
+                               evaluate_fn)
+    st.leader, run.pick_due = leaders[best], False
     return st.leader
 
 
-def score_candidates(task: TaskConfig, actor: Any, candidates: list[int | None], episodes: int, seed: int,
-                     evaluate_fn: Callable[..., dict]) -> list[tuple[float, float, int]]:
+def score_candidates(task: TaskConfig, actor: Any, candidates: list[int | None], episodes: int,
+                     seed: int, evaluate_fn: Callable[..., dict],
+                     by: FinalLeaderBy = FinalLeaderBy.SUCCESS) -> tuple[int, list[float]]:
     """Each candidate policy of ``actor`` (a leader, or None: every pursuer its own actor) on
-    ``episodes`` episodes of ``seed``, ranked (larger is better) by highest success, then fewer
-    mean steps of successes, then the lower position in ``candidates``."""
-    scores = []
+    ``episodes`` episodes of ``seed``. Returns (the best's position in ``candidates``, each
+    candidate's success). The best has the highest success, then the fewest mean steps of
+    successes (``by`` "success"), or the highest :func:`evaluation_score` ("score"); ties go
+    to the lower position."""
+    ranks, successes = [], []
     for k, m in enumerate(candidates):
         res = evaluate_fn(task, actor_policy(actor, m), episodes, seed=seed,
                           num_envs=min(episodes, 100))
         steps = res["mean_steps_success"]
-        scores.append((float(res["success_rate"]), -(steps if steps is not None else math.inf), -k))
-    return scores
+        successes.append(float(res["success_rate"]))
+        rank = ((evaluation_score(res, task.max_steps),) if by == FinalLeaderBy.SCORE
+                else (successes[-1], -(steps if steps is not None else math.inf)))
+        ranks.append((*rank, -k))
+    return -max(ranks)[-1], successes
 
 
 def evaluate(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str, Any]:
@@ -524,17 +532,17 @@ def pick_final_leader(task: TaskConfig, cfg: TrainConfig, path: Path,
     """The best candidate policy of policy file ``path`` on ``final_leader_episodes`` (0:
     ``eval_episodes``) episodes of the run's evaluation seed: each actor as every pursuer's
     leader and, for MATD3, every pursuer its own actor (leader None; beyond the paper's DAO,
-    whose final policy always has a leader). Highest success, then fewer mean steps, then the
-    lower index (own actors first). Returns (leader, each actor's success as leader, the own
-    actors' success or None)."""
+    whose final policy always has a leader), ranked by ``final_leader_by``
+    (:func:`score_candidates`; ties to the own actors, then the lower index). Returns (leader,
+    each actor's success as leader, the own actors' success or None)."""
     actor = read_policy(path).actor
     episodes = cfg.final_leader_episodes or cfg.eval_episodes
     candidates = final_candidates(cfg, actor.groups)
-    scores = score_candidates(task, actor, candidates, episodes, cfg.eval_seed, evaluate_fn)
-    best = candidates[-max(scores)[2]]
-    successes = [sc[0] for sc, m in zip(scores, candidates, strict=True) if m is not None]
-    own = scores[0][0] if candidates[0] is None else None
-    return best, successes, own
+    best, successes = score_candidates(task, actor, candidates, episodes, cfg.eval_seed,
+                                       evaluate_fn, cfg.final_leader_by)
+    own = successes[0] if candidates[0] is None else None
+    leaders = [sc for sc, m in zip(successes, candidates, strict=True) if m is not None]
+    return candidates[best], leaders, own
 
 
 # ---- opening a run: folder, config, state ----

@@ -341,3 +341,35 @@ def test_averaged_snapshots_are_those_of_the_last_fraction_of_a_run_of_that_leng
         (tmp_path / "snapshots" / f"policy_ep{e:06d}.pt").touch()
     got = averaged_snapshots(tmp_path, episode, average_last)
     assert [int(p.stem.removeprefix("policy_ep")) for p in got] == expected
+
+
+@pytest.mark.parametrize(("by", "leader"), [("success", 1), ("score", 0)])
+def test_final_leader_by_ranks_by_success_first_or_by_the_model_selection_score(
+        tmp_path: Path, by: str, leader: int) -> None:
+    """Stand-in evaluations (success, mean steps) of MATD3's candidates, by hand at 500 steps:
+    own 0.99 / 220 (score 0.99 - 0.22 = 0.77), actor 0 0.98 / 180 (0.80), actor 1 1.00 / 240
+    (0.76), actor 2 0.50 / 100 (0.40): success first takes actor 1, the score actor 0."""
+    from training.checkpoint import policy_payload, save_atomic
+    from training.run import pick_final_leader
+
+    cfg = TrainConfig(algo="matd3", hidden=(8,), num_envs=2, eval_episodes=2,
+                      final_leader="evaluated", final_leader_by=by)
+    run = open_run((TaskConfig(), cfg), tmp_path / "run", 0, None, None, None, None)
+    assert run.task.max_steps == 500
+    path = tmp_path / "policy.pt"
+    save_atomic(policy_payload(run.state.agent, cfg, run.task, -1, 0, 0, 0), path)
+    results = iter([(0.99, 220.0), (0.98, 180.0), (1.0, 240.0), (0.5, 100.0)])
+
+    def fake_eval(task, policy, episodes, seed=0, **kw):
+        success, steps = next(results)
+        return {"success_rate": success, "mean_steps_success": steps}
+
+    best, successes, own = pick_final_leader(run.task, cfg, path, fake_eval)
+    assert (best, successes, own) == (leader, [0.98, 1.0, 0.5], 0.99)
+
+
+def test_final_leader_by_needs_the_evaluated_pick_in_one_line() -> None:
+    with pytest.raises(TrainConfigError, match="final_leader_by.*final_leader = 'evaluated'"):
+        TrainConfig(algo="matd3", final_leader_by="score")
+    with pytest.raises(TrainConfigError, match="final_leader_by"):
+        TrainConfig(algo="matd3", final_leader="evaluated", final_leader_by="fastest")
