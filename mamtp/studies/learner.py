@@ -18,8 +18,9 @@ actor): on the study's episodes and on 100 and 500 episodes of ``train.eval_seed
 ``final_leader = "evaluated"`` picks by); with ``--snapshot-band`` the band again from the last
 half's snapshots, each evaluated on the study's episodes (``snapshot_band``); with
 ``--delivered-band`` the band of what the runs deliver (``delivered_band``): at each evaluation
-of the last half, the policy a run stopped there would deliver (weight average, final pick),
-kept in ``OUT/delivered/`` and drawn in ``OUT/delivered.png``.
+of the last half, the policy a run stopped there would deliver (weight average, final pick;
+by the delivery fields of CONFIG and ``--set``, which may differ from the runs' own), kept in
+``OUT/delivered/`` and drawn in ``OUT/delivered.png``.
 A rerun with the same ``--out`` resumes unfinished runs and re-evaluates.
 """
 
@@ -99,21 +100,33 @@ def snapshot_band(dirs: list[Path], task: Any, episodes: int, seed: int) -> dict
             "late_snapshots": n, "success": succ.tolist()}
 
 
-def delivered_band(dirs: list[Path], out: Path, task: Any, episodes: int, seed: int
+DELIVERY = ("average_last", "final_leader", "final_leader_episodes", "final_leader_by")
+
+
+def delivered_band(dirs: list[Path], out: Path, task: Any, rule: Any, episodes: int, seed: int
                    ) -> dict[str, Any]:
     """The band of the policies the runs deliver: for each evaluation of the last half, the
     policy a run stopped there would deliver (``training.run.deliver``: the weight average of
     its snapshots, the final leader picked), written to ``out/seed<k>/policy_epNNNNNN.pt``
-    (kept: a rerun evaluates them again) and evaluated on ``episodes`` episodes of ``seed``
-    of ``task``. Each run delivers by its own ``config.toml``. Matched by rank, as
+    and evaluated on ``episodes`` episodes of ``seed`` of ``task``. Each run delivers by its
+    own ``config.toml`` with the :data:`DELIVERY` fields of train config ``rule`` (the
+    study's), which do not change training. ``out/rule.json`` records them: a rerun reuses
+    the policies made by the same rule and makes them again for another. Matched by rank, as
     :func:`snapshot_band`."""
     import shutil
 
     from training.run import deliver
 
+    fields = {f: getattr(rule, f) for f in DELIVERY}
+    stamp = json.dumps(fields, default=str, sort_keys=True)
+    if (out / "rule.json").is_file() and (out / "rule.json").read_text() != stamp:
+        shutil.rmtree(out)  # policies of another delivery rule
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "rule.json", stamp)
     runs = []
     for d in dirs:
-        own_task, cfg = read_run_config(d / "config.toml")
+        own_task, own = read_run_config(d / "config.toml")
+        cfg = own.replace(**fields)
         made = []
         for e, snap in late(d):
             path = out / d.name / f"policy_ep{e:06d}.pt"
@@ -129,7 +142,7 @@ def delivered_band(dirs: list[Path], out: Path, task: Any, episodes: int, seed: 
     std = succ.std(axis=0)
     return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max()),
             "late_snapshots": n, "episodes": [e for e, _ in late(dirs[0])][-n:],
-            "success": succ.tolist(), "mean_steps_success": steps}
+            "success": succ.tolist(), "mean_steps_success": steps, "rule": fields}
 
 
 def plot_band(groups: dict[str, list[Path]], path: Path, title: str = "") -> Path:
@@ -287,7 +300,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.snapshot_band:
         summary["snapshot_band"] = snapshot_band(dirs, task, args.eval_episodes, args.eval_seed)
     if args.delivered_band:
-        summary["delivered_band"] = delivered_band(dirs, Path(out) / "delivered", task,
+        summary["delivered_band"] = delivered_band(dirs, Path(out) / "delivered", task, cfg,
                                                    args.eval_episodes, args.eval_seed)
     write_text_atomic(Path(out) / "summary.json", json.dumps(summary, indent=2, default=float))
     plot_band({Path(args.config).stem: dirs}, Path(out) / "band.png",

@@ -159,3 +159,13 @@ def test_the_delivered_band_rebuilds_what_each_run_delivers(tmp_path: Path) -> N
             assert torch.equal(made["actor"][key], value)
     std = np.array(got["success"]).std(axis=0)
     assert math.isclose(got["band_std_max"], std.max())
+    # another delivery rule on the same runs: nothing trained, the policies made again by it
+    before = (out / "delivered" / "seed3" / "policy_ep000012.pt").stat().st_mtime_ns
+    learner.main([str(cfg), "--out", str(out), "--seeds", "3,4", "--eval-episodes", "6",
+                  "--delivered-band", "--set", "train.final_leader=last"])
+    assert json.loads((out / "delivered" / "rule.json").read_text())["final_leader"] == "last"
+    made = torch.load(out / "delivered" / "seed3" / "policy_ep000012.pt", weights_only=True)
+    snap = torch.load(out / "seed3" / "snapshots" / "policy_ep000012.pt", weights_only=True)
+    assert made["leader"] == snap["leader"]  # Algorithm 1's last pick, not an evaluated one
+    assert made["averaged_episodes"] == [8, 12]
+    assert (out / "delivered" / "seed3" / "policy_ep000012.pt").stat().st_mtime_ns != before
