@@ -64,6 +64,10 @@ class DaoLeaderPick(StrEnum):
     EVALUATED = "evaluated"  # beyond the paper: each actor evaluated as every pursuer's leader
 
 
+# The fields that only decide which policy a finished run delivers (training.run.deliver),
+# never how it trains: finished runs can be delivered again under other values.
+DELIVERY_FIELDS = ("average_last", "final_leader", "final_leader_episodes", "final_leader_by")
+
 LR_STEPS = 20  # the linear schedule's steps (of 5 % of the episodes each)
 
 # Options removed from TrainConfig after their trials (docs/training.md, "Tried and dropped"),

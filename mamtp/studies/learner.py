@@ -38,7 +38,7 @@ from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.files import atomic_output, check_output_dir, write_text_atomic
 from mamtp_mj.task import parse_overrides, parse_value, task_from_dict
 from training.checkpoint import snapshots
-from training.config import load_config, read_run_config, train_from_dict
+from training.config import DELIVERY_FIELDS, load_config, read_run_config, train_from_dict
 from training.evaluate import load_policy
 
 EVAL_SEED = 7  # the study's evaluation episodes: neither a training nor train.eval_seed
@@ -92,15 +92,20 @@ def snapshot_band(dirs: list[Path], task: Any, episodes: int, seed: int) -> dict
     evaluated) on ``episodes`` episodes of ``seed``, so that the trainer's own evaluation
     noise (``eval_episodes``, 100 by default) drops out. Snapshots are matched by rank."""
     runs = [[p for _, p in late(d)] for d in dirs]
+    n = min(len(r) for r in runs)  # only the ranks every run has are evaluated
+    return rank_band([[evaluate_policy(p, task, episodes, seed) for p in r[-n:]] for r in runs])
+
+
+def rank_band(runs: list[list[dict[str, Any]]]) -> dict[str, Any]:
+    """The spread over the runs of their late evaluations (each run's list, oldest first),
+    matched by rank from the last: the std of success at each rank (mean, largest), the
+    successes and the mean steps of successes."""
     n = min(len(r) for r in runs)
-    succ = np.array([[evaluate_policy(p, task, episodes, seed)["success_rate"] for p in r[-n:]]
-                     for r in runs])
+    succ = np.array([[m["success_rate"] for m in r[-n:]] for r in runs])
     std = succ.std(axis=0)
     return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max()),
-            "late_snapshots": n, "success": succ.tolist()}
-
-
-DELIVERY = ("average_last", "final_leader", "final_leader_episodes", "final_leader_by")
+            "late_snapshots": n, "success": succ.tolist(),
+            "mean_steps_success": [[m["mean_steps_success"] for m in r[-n:]] for r in runs]}
 
 
 def delivered_band(dirs: list[Path], out: Path, task: Any, rule: Any, episodes: int, seed: int
@@ -109,15 +114,15 @@ def delivered_band(dirs: list[Path], out: Path, task: Any, rule: Any, episodes: 
     policy a run stopped there would deliver (``training.run.deliver``: the weight average of
     its snapshots, the final leader picked), written to ``out/seed<k>/policy_epNNNNNN.pt``
     and evaluated on ``episodes`` episodes of ``seed`` of ``task``. Each run delivers by its
-    own ``config.toml`` with the :data:`DELIVERY` fields of train config ``rule`` (the
-    study's), which do not change training. ``out/rule.json`` records them: a rerun reuses
+    own ``config.toml`` with the ``training.config.DELIVERY_FIELDS`` of train config ``rule``
+    (the study's), which do not change training. ``out/rule.json`` records them: a rerun reuses
     the policies made by the same rule and makes them again for another. Matched by rank, as
     :func:`snapshot_band`."""
     import shutil
 
     from training.run import deliver
 
-    fields = {f: getattr(rule, f) for f in DELIVERY}
+    fields = {f: getattr(rule, f) for f in DELIVERY_FIELDS}
     stamp = json.dumps(fields, default=str, sort_keys=True)
     if (out / "rule.json").is_file() and (out / "rule.json").read_text() != stamp:
         shutil.rmtree(out)  # policies of another delivery rule
@@ -136,13 +141,9 @@ def delivered_band(dirs: list[Path], out: Path, task: Any, rule: Any, episodes: 
                     deliver(tmp, d, e, own_task, cfg, evaluate_2d)
             made.append(evaluate_policy(path, task, episodes, seed))
         runs.append(made)
-    n = min(len(r) for r in runs)
-    succ = np.array([[m["success_rate"] for m in r[-n:]] for r in runs])
-    steps = [[m["mean_steps_success"] for m in r[-n:]] for r in runs]
-    std = succ.std(axis=0)
-    return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max()),
-            "late_snapshots": n, "episodes": [e for e, _ in late(dirs[0])][-n:],
-            "success": succ.tolist(), "mean_steps_success": steps, "rule": fields}
+    out_band = rank_band(runs)
+    episodes_late = [e for e, _ in late(dirs[0])][-out_band["late_snapshots"]:]
+    return {**out_band, "episodes": episodes_late, "rule": fields}
 
 
 def plot_band(groups: dict[str, list[Path]], path: Path, title: str = "") -> Path:
@@ -303,12 +304,11 @@ def main(argv: list[str] | None = None) -> None:
         summary["delivered_band"] = delivered_band(dirs, Path(out) / "delivered", task, cfg,
                                                    args.eval_episodes, args.eval_seed)
     write_text_atomic(Path(out) / "summary.json", json.dumps(summary, indent=2, default=float))
-    plot_band({Path(args.config).stem: dirs}, Path(out) / "band.png",
-              f"{Path(args.config).name} {' '.join(args.sets)}".strip())
+    title = f"{Path(args.config).name} {' '.join(args.sets)}".strip()
+    plot_band({Path(args.config).stem: dirs}, Path(out) / "band.png", title)
     if args.delivered_band:
         plot_delivered(dirs, summary["delivered_band"], Path(out) / "delivered.png",
-                       f"{Path(args.config).name} {' '.join(args.sets)}".strip()
-                       + ": what each run delivers")
+                       f"{title}: what each run delivers")
     print(json.dumps({k: v for k, v in summary.items() if k != "per_seed"}, default=float))
 
 
