@@ -4,12 +4,12 @@
 
 Each file is the ``summary.json`` of a learner study (``python -m mamtp.studies.learner``; each
 of its seeds is one run), a list of runs delivered again (``per_run``, each with its ``final``)
-or one PPO run (``examples/sb3_ppo.py``). For the final success and
-the final mean steps of successes it prints each group's mean over its runs (at least 2 per
-group), the difference B - A and the two-sided p-value of a permutation test of that
-difference (``scipy.stats.permutation_test``): the share of the splits whose |B - A| is at
-least the observed one, over every split of the pooled runs into two groups of the same
-sizes, exact up to ``EXACT_SPLITS`` splits, else that many random splits drawn with ``--seed``.
+or one PPO run (``examples/sb3_ppo.py``). For the final success and the final mean steps of
+successes it prints each group's mean over its runs (at least 2 per group), the difference
+B - A and the two-sided p-value of a permutation test of that difference
+(``scipy.stats.permutation_test``): the share of the splits of the pooled runs into two groups
+of the same sizes whose |B - A| is at least the observed one, over every split up to
+``EXACT_SPLITS`` of them, else over that many random splits drawn with ``--seed``.
 A small p says the groups differ by more than a random split of the same runs would; a large
 one says three or nine seeds cannot tell them apart.
 """
@@ -54,7 +54,7 @@ def compare(a: Sequence[float], b: Sequence[float], seed: int = 0) -> dict[str, 
     """Means, B - A and the two-sided permutation p-value of the difference of means."""
     x, y = np.asarray(a, float), np.asarray(b, float)
     if min(len(x), len(y)) < 2:
-        raise SystemExit(f"groups of {len(x)} and {len(y)} runs: the test needs at least 2 in each")
+        raise ValueError(f"groups of {len(x)} and {len(y)} runs: the test needs at least 2 in each")
     splits = math.comb(len(x) + len(y), len(x))
     # two-sided as P(|B* - A*| >= |B - A|) over the splits (scipy's "two-sided" doubles a tail)
     res = permutation_test((x, y), lambda u, v, axis: np.abs(v.mean(axis) - u.mean(axis)),
@@ -75,8 +75,9 @@ def compare_groups(a_files: Sequence[str | Path], b_files: Sequence[str | Path],
     for m in METRICS:
         xa = [r[m] for r in a if not math.isnan(r[m])]
         xb = [r[m] for r in b if not math.isnan(r[m])]
-        if not xa or not xb:
-            raise SystemExit(f"{m}: a group has no run with a value (every run failed?)")
+        if min(len(xa), len(xb)) < 2:
+            raise SystemExit(f"{m}: groups of {len(xa)} and {len(xb)} runs with a value (a run "
+                             "without successes has no steps): the test needs at least 2 in each")
         out[m] = compare(xa, xb, seed)
     return out
 
