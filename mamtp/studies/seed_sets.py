@@ -50,20 +50,20 @@ def final_runs(path: str | Path) -> list[dict[str, float]]:
     return [{m: float(r[m]) if r[m] is not None else math.nan for m in METRICS} for r in rows]
 
 
-def compare(a: Sequence[float], b: Sequence[float], seed: int = 0) -> dict[str, float]:
+def compare(a: Sequence[float], b: Sequence[float], seed: int = 0) -> dict[str, Any]:
     """Means, B - A and the two-sided permutation p-value of the difference of means."""
     x, y = np.asarray(a, float), np.asarray(b, float)
     if min(len(x), len(y)) < 2:
         raise ValueError(f"groups of {len(x)} and {len(y)} runs: the test needs at least 2 in each")
-    splits = math.comb(len(x) + len(y), len(x))
+    exact = math.comb(len(x) + len(y), len(x)) <= EXACT_SPLITS
     # two-sided as P(|B* - A*| >= |B - A|) over the splits (scipy's "two-sided" doubles a tail)
     res = permutation_test((x, y), lambda u, v, axis: np.abs(v.mean(axis) - u.mean(axis)),
                            vectorized=True, permutation_type="independent", alternative="greater",
-                           n_resamples=np.inf if splits <= EXACT_SPLITS else EXACT_SPLITS,
+                           n_resamples=np.inf if exact else EXACT_SPLITS,
                            rng=np.random.default_rng(seed))
     return {"mean_a": float(x.mean()), "mean_b": float(y.mean()),
             "b_minus_a": float(y.mean() - x.mean()), "p_value": float(res.pvalue),
-            "runs_a": len(x), "runs_b": len(y), "exact": splits <= EXACT_SPLITS}
+            "runs_a": len(x), "runs_b": len(y), "exact": exact}
 
 
 def compare_groups(a_files: Sequence[str | Path], b_files: Sequence[str | Path], seed: int = 0
