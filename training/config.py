@@ -64,6 +64,13 @@ class DaoLeaderPick(StrEnum):
     EVALUATED = "evaluated"  # beyond the paper: each actor evaluated as every pursuer's leader
 
 
+class ActorOthers(StrEnum):
+    """Where MATD3's actor step takes the other pursuers' actions from (learner-only)."""
+
+    BATCH = "batch"  # the replayed actions, as MADDPG and MATD3 do (the paper's MATD3)
+    CURRENT = "current"  # beyond the paper: each other pursuer's current actor, pi_j(o_j)
+
+
 # The fields that only decide which policy a finished run delivers (training.run.deliver),
 # never how it trains: finished runs can be delivered again under other values.
 DELIVERY_FIELDS = ("average_last", "final_leader", "final_leader_episodes", "final_leader_by")
@@ -169,6 +176,9 @@ class TrainConfig:
     shared_actor: bool = False  # beyond the paper, MATD3 only: one actor's parameters shared by
     #   every pursuer (the n actors start equal and every step applies the sum of their
     #   gradients to each, which is parameter sharing); the critics stay per pursuer
+    actor_others: ActorOthers = ActorOthers.BATCH  # MATD3 only: in actor i's step the other
+    #   pursuers' actions are the replayed ones ("batch", the paper's MATD3) or, beyond the
+    #   paper, what their actors do now ("current": pi_j(o_j), held fixed in actor i's step)
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 
@@ -248,6 +258,9 @@ def _validate(c: TrainConfig) -> None:
     if c.shared_actor and c.algo != Algo.MATD3:
         _fail("shared_actor", c.shared_actor, "is for algo = 'matd3': with one shared actor "
               "DAO's leader has nothing to choose from")
+    if c.actor_others != ActorOthers.BATCH and c.algo != Algo.MATD3:
+        _fail("actor_others", str(c.actor_others), "is for algo = 'matd3': DAO's replayed "
+              "actions are the leader's (or leave it 'batch')")
     if c.pn_prior and c.encircle_prior:
         _fail("encircle_prior", c.encircle_prior, "is one prior and pn_prior another: set one")
     if c.residual_bound > 0 and not (c.pn_prior or c.encircle_prior):

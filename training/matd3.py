@@ -12,7 +12,9 @@ every agent with one batched call per layer. TD3's three ingredients, as the MAT
    targets by Polyak averaging with rate tau.
 
 Actor i's loss is -Q_i1 with agent i's action replaced by pi_i(o_i) and the other agents'
-actions taken from the replay batch (MADDPG's centralized critic). Every agent's parameters get
+actions taken from the replay batch (MADDPG's centralized critic); with ``actor_others =
+"current"`` (beyond the paper, MATD3 only) they are the other actors' current actions
+pi_j(o_j), held fixed. Every agent's parameters get
 only its own loss's gradient (losses are summed over agents; the networks share no weight),
 except with ``shared_actor`` (beyond the paper): then the n actors are one actor's parameters,
 n equal copies each stepped on the sum of the n gradients.
@@ -35,7 +37,7 @@ import numpy as np
 import torch
 
 from mamtp_mj.task import Obs, TaskConfig
-from training.config import TrainConfig
+from training.config import ActorOthers, TrainConfig
 from training.networks import LoopMLP, Prior, StackedMLP, flat_skip
 from training.replay import Batch
 
@@ -211,10 +213,12 @@ class MATD3:
         self.updates += 1
         out = {"critic_loss": critic_loss.item()}
 
-        # -- delayed actor step: agent i's action replaced by pi_i(o_i), others from the batch
+        # -- delayed actor step: agent i's action replaced by pi_i(o_i), the others' from the
+        #    batch (or, with actor_others = "current", pi_j(o_j) held fixed)
         if self.updates % c.policy_delay == 0:
             pi = self.actor(obs.transpose(0, 1))[..., 0]  # [n, B]
-            joint_act = act[None] * (1.0 - self._eye) + pi[:, :, None] * self._eye  # [n, B, n]
+            others = pi.detach().T if c.actor_others == ActorOthers.CURRENT else act  # [B, n]
+            joint_act = others[None] * (1.0 - self._eye) + pi[:, :, None] * self._eye  # [n, B, n]
             x = torch.cat([joint_obs.expand(n, -1, -1), joint_act], 2)
             q1 = self.critic(x, index=slice(0, n), detach=True)[..., 0]  # [n, B]
             actor_loss = -q1.mean(dim=1).sum()
@@ -291,8 +295,12 @@ class LoopMATD3:
         out = {"critic_loss": critic_loss.item()}
         if self.updates % c.policy_delay == 0:
             actor_loss = 0.0
+            if c.actor_others == ActorOthers.CURRENT:
+                with torch.no_grad():
+                    now = torch.stack([self.actor.forward_one(j, obs[:, j])[:, 0]
+                                       for j in range(n)], 1)
             for i in range(n):
-                a = act.clone()
+                a = (now if c.actor_others == ActorOthers.CURRENT else act).clone()
                 a[:, i] = self.actor.forward_one(i, obs[:, i])[:, 0]
                 q1 = self.critic.forward_one(i, torch.cat([joint_obs, a], 1), detach=True)
                 actor_loss = actor_loss - q1.mean()
@@ -454,7 +462,8 @@ class StackedMATD3:
         self.updates += 1
         if self.updates % c.policy_delay == 0:
             pi = self.actor(obs.transpose(1, 2).reshape(kn, bsz, d))[..., 0].reshape(k, n, bsz)
-            joint_act = act[:, None] * (1.0 - self._eye) + pi[..., None] * self._eye
+            others = pi.detach().transpose(1, 2) if c.actor_others == ActorOthers.CURRENT else act
+            joint_act = others[:, None] * (1.0 - self._eye) + pi[..., None] * self._eye
             x = torch.cat([joint_obs[:, None].expand(k, n, bsz, -1), joint_act], 3)
             q1 = self.critic(x.reshape(kn, bsz, -1), index=slice(0, kn), detach=True)[..., 0]
             actor_loss = -q1.mean(dim=1).sum()

@@ -1,0 +1,101 @@
+"""``actor_others`` (beyond the paper): the other pursuers' actions in MATD3's actor step."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from learner_batches import random_batch, step_alone_and_stacked
+
+from training.config import TrainConfig, TrainConfigError
+from training.matd3 import MATD3, LoopMATD3, StackedMATD3
+from training.replay import Batch
+
+CFG = TrainConfig(algo="matd3", hidden=(16, 8), batch_size=32, policy_delay=1, tau=0.1)
+
+
+def _params(agent: MATD3) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in agent.actor.parameters()]
+
+
+def _with_acts(batch: Batch, act: torch.Tensor) -> Batch:
+    return Batch(batch.obs, act, batch.rew, batch.next_obs, batch.term)
+
+
+@settings(max_examples=15, deadline=None)
+@given(n=st.integers(1, 4), seed=st.integers(0, 1000))
+def test_current_equals_batch_where_the_batch_holds_the_actors_actions(n: int, seed: int
+                                                                       ) -> None:
+    """The oracle: replayed actions that are the current actors' own actions make both
+    settings the same update, bit for bit."""
+    d, gen = 6, torch.Generator().manual_seed(seed)
+    batch = random_batch(gen, 32, n, d)
+    a = MATD3(n, d, CFG, seed=seed)
+    with torch.no_grad():
+        batch = _with_acts(batch, a.actor(batch.obs.transpose(0, 1))[..., 0].T)
+    b = MATD3(n, d, CFG.replace(actor_others="current"), seed=seed)
+    noise = a.smoothing_noise(32)
+    assert a.update(batch, noise) == b.update(batch, noise)
+    for x, y in zip(_params(a), _params(b), strict=True):
+        assert torch.equal(x, y)
+
+
+def test_current_ignores_the_other_pursuers_replayed_actions_in_the_actor_step() -> None:
+    """With "current", the other pursuers' replayed actions reach the actors only through the
+    critic step; with "batch" (the paper's) they enter the actor step too."""
+    n, d, gen = 3, 6, torch.Generator().manual_seed(0)
+    batch = random_batch(gen, 32, n, d)
+    other = _with_acts(batch, batch.act.flip(0))  # the same actions, other rows
+    moved = {}
+    for mode in ("batch", "current"):
+        cfg = CFG.replace(actor_others=mode, critic_lr=1e-12)  # critic all but still
+        a, b = MATD3(n, d, cfg, seed=3), MATD3(n, d, cfg, seed=3)
+        noise = a.smoothing_noise(32)
+        a.update(batch, noise)
+        b.update(other, noise)
+        moved[mode] = max((x - y).abs().max().item()
+                          for x, y in zip(_params(a), _params(b), strict=True))
+    assert moved["current"] < 1e-6 < 1e-4 < moved["batch"]
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_current_batched_update_equals_per_agent_loop(n: int) -> None:
+    d = 8 + 2 * (n - 1)
+    cfg = CFG.replace(batch_size=64, policy_delay=2, actor_others="current")
+    batched = MATD3(n, d, cfg, seed=4)
+    loop = LoopMATD3(batched)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(4):
+        batch, noise = random_batch(gen, 64, n, d), batched.smoothing_noise(64)
+        a, b = batched.update(batch, noise), loop.update(batch, noise)
+        for key in a:
+            assert a[key] == pytest.approx(b[key], rel=1e-5, abs=1e-5)
+    stacked = [p for pair in zip(batched.actor.weights, batched.actor.biases, strict=True)
+               for p in pair]
+    for x, y in zip(stacked, loop.actor.to_stacked(), strict=True):
+        torch.testing.assert_close(x.detach(), y, rtol=1e-5, atol=1e-6)
+
+
+def test_current_stacked_update_equals_separate_learners() -> None:
+    n, d, k = 3, 12, 2
+    cfg = CFG.replace(batch_size=64, policy_delay=2, actor_others="current")
+    alone = [MATD3(n, d, cfg, seed=s) for s in range(k)]
+    stack = StackedMATD3([copy.deepcopy(a) for a in alone])
+    step_alone_and_stacked(alone, stack, torch.Generator().manual_seed(0), steps=4, b=64)
+    for j in range(k):
+        mine, theirs = alone[j].state_dict()["actor"], stack.sync(j).state_dict()["actor"]
+        for key in mine:
+            assert torch.equal(mine[key], theirs[key]), key
+
+
+def test_actor_others_is_refused_for_dao_and_for_unknown_values_in_one_line() -> None:
+    with pytest.raises(TrainConfigError) as err:
+        TrainConfig(algo="dao-matd3", actor_others="current")
+    assert "actor_others='current'" in str(err.value) and "matd3" in str(err.value)
+    assert "\n" not in str(err.value)
+    with pytest.raises(TrainConfigError, match="actor_others"):
+        TrainConfig(algo="matd3", actor_others="mean")
+    assert TrainConfig().actor_others == "batch"  # the paper's MATD3 by default
