@@ -14,10 +14,10 @@ every agent with one batched call per layer. TD3's three ingredients, as the MAT
 Actor i's loss is -Q_i1 with agent i's action replaced by pi_i(o_i) and the other agents'
 actions taken from the replay batch (MADDPG's centralized critic); with ``actor_others =
 "current"`` (beyond the paper, MATD3 only) they are the other actors' current actions
-pi_j(o_j), held fixed. Every agent's parameters get
-only its own loss's gradient (losses are summed over agents; the networks share no weight),
-except with ``shared_actor`` (beyond the paper): then the n actors are one actor's parameters,
-n equal copies each stepped on the sum of the n gradients.
+pi_j(o_j), held fixed. Every agent's parameters get only its own loss's gradient (losses are
+summed over agents; the networks share no weight), except with ``shared_actor`` (beyond the
+paper): then the n actors are one actor's parameters, n equal copies each stepped on the sum of
+the n gradients.
 
 DAO-MATD3 changes only who acts while collecting (:func:`pick_leader`): once the replay buffer
 is full, every epsilon episodes the pursuer m with the highest mean return over the last epsilon
@@ -294,13 +294,13 @@ class LoopMATD3:
         self.updates += 1
         out = {"critic_loss": critic_loss.item()}
         if self.updates % c.policy_delay == 0:
-            actor_loss = 0.0
+            actor_loss, others = 0.0, act
             if c.actor_others == ActorOthers.CURRENT:
                 with torch.no_grad():
-                    now = torch.stack([self.actor.forward_one(j, obs[:, j])[:, 0]
-                                       for j in range(n)], 1)
+                    others = torch.stack([self.actor.forward_one(j, obs[:, j])[:, 0]
+                                          for j in range(n)], 1)
             for i in range(n):
-                a = (now if c.actor_others == ActorOthers.CURRENT else act).clone()
+                a = others.clone()
                 a[:, i] = self.actor.forward_one(i, obs[:, i])[:, 0]
                 q1 = self.critic.forward_one(i, torch.cat([joint_obs, a], 1), detach=True)
                 actor_loss = actor_loss - q1.mean()
