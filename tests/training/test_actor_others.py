@@ -12,17 +12,12 @@ from learner_batches import random_batch, step_alone_and_stacked
 
 from training.config import TrainConfig, TrainConfigError
 from training.matd3 import MATD3, LoopMATD3, StackedMATD3
-from training.replay import Batch
 
 CFG = TrainConfig(algo="matd3", hidden=(16, 8), batch_size=32, policy_delay=1, tau=0.1)
 
 
 def _params(agent: MATD3) -> list[torch.Tensor]:
     return [p.detach().clone() for p in agent.actor.parameters()]
-
-
-def _with_acts(batch: Batch, act: torch.Tensor) -> Batch:
-    return Batch(batch.obs, act, batch.rew, batch.next_obs, batch.term)
 
 
 @settings(max_examples=15, deadline=None)
@@ -35,7 +30,7 @@ def test_current_equals_batch_where_the_batch_holds_the_actors_actions(n: int, s
     batch = random_batch(gen, 32, n, d)
     a = MATD3(n, d, CFG, seed=seed)
     with torch.no_grad():
-        batch = _with_acts(batch, a.actor(batch.obs.transpose(0, 1))[..., 0].T)
+        batch = batch._replace(act=a.actor(batch.obs.transpose(0, 1))[..., 0].T)
     b = MATD3(n, d, CFG.replace(actor_others="current"), seed=seed)
     noise = a.smoothing_noise(32)
     assert a.update(batch, noise) == b.update(batch, noise)
@@ -48,7 +43,7 @@ def test_current_ignores_the_other_pursuers_replayed_actions_in_the_actor_step()
     critic step; with "batch" (the paper's) they enter the actor step too."""
     n, d, gen = 3, 6, torch.Generator().manual_seed(0)
     batch = random_batch(gen, 32, n, d)
-    other = _with_acts(batch, batch.act.flip(0))  # the same actions, other rows
+    other = batch._replace(act=batch.act.flip(0))  # the same actions, other rows
     moved = {}
     for mode in ("batch", "current"):
         cfg = CFG.replace(actor_others=mode, critic_lr=1e-12)  # critic all but still
