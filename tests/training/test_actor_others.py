@@ -46,7 +46,7 @@ def test_current_ignores_the_other_pursuers_replayed_actions_in_the_actor_step()
     other = batch._replace(act=batch.act.flip(0))  # the same actions, other rows
     moved = {}
     for mode in ("batch", "current"):
-        cfg = CFG.replace(actor_others=mode, critic_lr=1e-12)  # critic all but still
+        cfg = CFG.replace(actor_others=mode, critic_lr=1e-12)  # the critic barely moves
         a, b = MATD3(n, d, cfg, seed=3), MATD3(n, d, cfg, seed=3)
         noise = a.smoothing_noise(32)
         a.update(batch, noise)
