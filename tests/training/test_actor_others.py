@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import copy
-
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from learner_batches import random_batch, step_alone_and_stacked
+from learner_batches import random_batch
 
 from training.config import TrainConfig, TrainConfigError
-from training.matd3 import MATD3, LoopMATD3, StackedMATD3
+from training.matd3 import MATD3
 
 CFG = TrainConfig(algo="matd3", hidden=(16, 8), batch_size=32, policy_delay=1, tau=0.1)
 
@@ -54,36 +52,6 @@ def test_current_ignores_the_other_pursuers_replayed_actions_in_the_actor_step()
         moved[mode] = max((x - y).abs().max().item()
                           for x, y in zip(_params(a), _params(b), strict=True))
     assert moved["current"] < 1e-6 < 1e-4 < moved["batch"]
-
-
-@pytest.mark.parametrize("n", [1, 3])
-def test_current_batched_update_equals_per_agent_loop(n: int) -> None:
-    d = 8 + 2 * (n - 1)
-    cfg = CFG.replace(batch_size=64, policy_delay=2, actor_others="current")
-    batched = MATD3(n, d, cfg, seed=4)
-    loop = LoopMATD3(batched)
-    gen = torch.Generator().manual_seed(0)
-    for _ in range(4):
-        batch, noise = random_batch(gen, 64, n, d), batched.smoothing_noise(64)
-        a, b = batched.update(batch, noise), loop.update(batch, noise)
-        for key in a:
-            assert a[key] == pytest.approx(b[key], rel=1e-5, abs=1e-5)
-    stacked = [p for pair in zip(batched.actor.weights, batched.actor.biases, strict=True)
-               for p in pair]
-    for x, y in zip(stacked, loop.actor.to_stacked(), strict=True):
-        torch.testing.assert_close(x.detach(), y, rtol=1e-5, atol=1e-6)
-
-
-def test_current_stacked_update_equals_separate_learners() -> None:
-    n, d, k = 3, 12, 2
-    cfg = CFG.replace(batch_size=64, policy_delay=2, actor_others="current")
-    alone = [MATD3(n, d, cfg, seed=s) for s in range(k)]
-    stack = StackedMATD3([copy.deepcopy(a) for a in alone])
-    step_alone_and_stacked(alone, stack, torch.Generator().manual_seed(0), steps=4, b=64)
-    for j in range(k):
-        mine, theirs = alone[j].state_dict()["actor"], stack.sync(j).state_dict()["actor"]
-        for key in mine:
-            assert torch.equal(mine[key], theirs[key]), key
 
 
 def test_actor_others_is_refused_for_dao_and_for_unknown_values_in_one_line() -> None:

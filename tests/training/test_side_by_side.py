@@ -76,15 +76,18 @@ def _assert_equal_tree(a: Any, b: Any, where: str, exact: bool = True) -> None:
 
 
 # ---- the stacked learner ----
-@pytest.mark.parametrize(("skip", "bound", "clip", "norm"),
-                         [(None, 0.0, 0.0, False), ((7, 2.0, 9, 5.0), 0.25, 0.0, False),
-                          (None, 0.0, 0.5, False), (None, 0.0, 0.0, True)])
+@pytest.mark.parametrize(("skip", "bound", "clip", "norm", "others"),
+                         [(None, 0.0, 0.0, False, "batch"),
+                          ((7, 2.0, 9, 5.0), 0.25, 0.0, False, "batch"),
+                          (None, 0.0, 0.5, False, "batch"), (None, 0.0, 0.0, True, "batch"),
+                          (None, 0.0, 0.0, False, "current")])
 def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: float,
-                                                              clip: float, norm: bool) -> None:
+                                                              clip: float, norm: bool,
+                                                              others: str) -> None:
     n, d, k = 3, 12, 3
-    cfg = TrainConfig(hidden=(32, 16), batch_size=64, policy_delay=2, tau=0.1,
+    cfg = TrainConfig(algo="matd3", hidden=(32, 16), batch_size=64, policy_delay=2, tau=0.1,
                       residual_bound=bound, pn_prior=bound > 0, critic_grad_clip=clip,
-                      critic_layer_norm=norm)
+                      critic_layer_norm=norm, actor_others=others)
     alone = [MATD3(n, d, cfg, seed=s, actor_skip=skip) for s in range(k)]
     gen = torch.Generator().manual_seed(0)
     for agent in alone:  # stacked with Adam moments already there

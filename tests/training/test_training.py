@@ -27,14 +27,17 @@ TINY = TrainConfig(
 
 
 # ---- batched networks == a per-agent loop ----
-@pytest.mark.parametrize(("n", "skip", "bound", "norm"), [
-    (1, None, 0.0, False), (3, None, 0.0, False), (3, (7, 10.0), 0.0, False),
-    (3, (7, 2.0, 9, 5.0), 0.5, False), (3, None, 0.0, True)])
+@pytest.mark.parametrize(("n", "skip", "bound", "norm", "others"), [
+    (1, None, 0.0, False, "batch"), (3, None, 0.0, False, "batch"),
+    (3, (7, 10.0), 0.0, False, "batch"), (3, (7, 2.0, 9, 5.0), 0.5, False, "batch"),
+    (3, None, 0.0, True, "batch"), (1, None, 0.0, False, "current"),
+    (3, None, 0.0, False, "current")])
 def test_batched_update_equals_per_agent_loop(n: int, skip: tuple[float, ...] | None,
-                                              bound: float, norm: bool) -> None:
+                                              bound: float, norm: bool, others: str) -> None:
     d = 8 + 2 * (n - 1)
-    cfg = TrainConfig(hidden=(16, 8), batch_size=64, policy_delay=2, tau=0.1,
-                      residual_bound=bound, pn_prior=bound > 0, critic_layer_norm=norm)
+    cfg = TrainConfig(algo="matd3", hidden=(16, 8), batch_size=64, policy_delay=2, tau=0.1,
+                      residual_bound=bound, pn_prior=bound > 0, critic_layer_norm=norm,
+                      actor_others=others)
     batched = MATD3(n, d, cfg, seed=4, actor_skip=skip)
     loop = LoopMATD3(batched)
     gen = torch.Generator().manual_seed(0)
