@@ -253,6 +253,8 @@ def test_the_pn_prior_defaults_are_the_scripted_pn_gains() -> None:
 @pytest.mark.parametrize(("variant", "base", "changes"), [
     ("3v3_dao_matd3_evalpick", "3v3_dao_matd3",
      {"dao_leader_pick": "evaluated", "lr_schedule": "linear"}),
+    ("3v3_dao_matd3_steady", "3v3_dao_matd3",
+     {"dao_leader_pick": "evaluated", "gamma": 0.99, "expl_noise_final": 0.3}),
     ("3v3_matd3_pick", "3v3_matd3",
      {"final_leader": "evaluated", "final_leader_episodes": 500, "final_leader_by": "score"}),
 ])
