@@ -5,9 +5,9 @@ finished DAO-MATD3 study, each as every pursuer's leader (docs/training.md, "Why
     python -m mamtp.studies.leader_history runs/learner/dao --episodes 500 --seed 7
 
 STUDY is a folder of ``python -m mamtp.studies.learner`` (its ``seed<k>/`` run folders). It
-trains nothing. For each run and each snapshot from the first leader pick on, each actor flies
-every pursuer on ``--episodes`` episodes of ``--seed`` (by default the study's own 500 of seed
-7). Writes ``STUDY/leader_history.json`` and ``STUDY/leader_history.png``:
+trains nothing. For each run and each of its snapshots, each actor flies every pursuer on
+``--episodes`` episodes of ``--seed`` (by default the study's own 500 of seed 7); the summary
+counts from the first leader pick on. Writes ``STUDY/leader_history.json`` and ``STUDY/leader_history.png``:
 - per run: the snapshots' episodes, the leader in effect at each (the one the trainer
   evaluated), each actor's success as leader, and how many episodes each actor had gone
   without flying the training data (``passive``: 0 for the actor that flew the last epsilon
