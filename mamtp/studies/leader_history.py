@@ -13,7 +13,8 @@ counts from the first leader pick on. Writes ``STUDY/leader_history.json`` and `
   without flying the training data (``passive``: 0 for the actor that flew the last epsilon
   episodes, and for every actor before DAO's first pick, when each flies its own pursuer);
 - over the runs: the band (as the learner study's, std over the runs at each late snapshot)
-  of three curves: the actor Algorithm 1 picked (``picked``), the best actor then
+  of three curves: the actor the run picked (``picked``: Algorithm 1's pick, or the
+  evaluated one with ``dao_leader_pick = "evaluated"``), the best actor then
   (``oracle``), and the mean over the actors (``chance``: what a pick at random gets on
   average); how often the pick was the best actor; and the actors' success by passivity.
 """
@@ -121,7 +122,7 @@ def from_first_pick(run: dict[str, Any]) -> dict[str, Any]:
 
 def plot(runs: dict[str, dict[str, Any]], path: Path) -> Path:
     """``path`` (PNG): per run, each actor's success as leader over training (thin), the one
-    Algorithm 1 picked at each snapshot (black dots), the first pick marked."""
+    the run picked at each snapshot (black dots), the first pick marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -137,7 +138,7 @@ def plot(runs: dict[str, dict[str, Any]], path: Path) -> Path:
         k0 = r["first_pick"]
         lead = np.asarray(r["leader"][k0:])
         ax.plot(eps[k0:], s[k0:][np.arange(len(lead)), lead], "o", color="k", ms=4,
-                label="Algorithm 1's leader")
+                label="the leader the run picked")
         ax.axvline(eps[k0], color="0.6", ls=":", lw=1.0)
         ax.set(title=name, xlabel="training episode", ylim=(-0.02, 1.02))
     axes[0][0].set_ylabel("success, each actor flying every pursuer")
