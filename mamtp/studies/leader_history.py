@@ -62,10 +62,18 @@ def curve_band(curves: list[np.ndarray], ranks: int) -> dict[str, float]:
     return {"band_std_mean": float(std.mean()), "band_std_max": float(std.max())}
 
 
+def from_first_pick(run: dict[str, Any]) -> dict[str, Any]:
+    """A run's ``episodes``, ``leader`` and ``success`` from its first leader pick on. Every
+    actor flew its own pursuer up to there, so the passivity there is 0 either way."""
+    k = next(i for i, lead in enumerate(run["leader"]) if lead >= 0)
+    return {key: run[key][k:] for key in ("episodes", "leader", "success")}
+
+
 def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Over the runs (each with ``episodes``, ``leader``, ``success`` [T, n], from the first
-    pick on): the bands of the picked, the best and the mean actor, the picks' hits and
-    regret, and the actors' mean success by passivity (:data:`PASSIVE_BINS`)."""
+    """Over the runs (each with ``episodes``, ``leader``, ``success`` [T, n]), counted from
+    each run's first pick on: the bands of the picked, the best and the mean actor, the
+    picks' hits and regret, and the actors' mean success by passivity (:data:`PASSIVE_BINS`)."""
+    runs = [from_first_pick(r) for r in runs]
     ranks = late_ranks(runs)
     picked, oracle, chance, hits, regret = [], [], [], [], []
     by_bin: dict[str, list[float]] = {label: [] for label, _, _ in PASSIVE_BINS}
@@ -110,14 +118,6 @@ def run_history(run_dir: Path, task: Any, episodes: int, seed: int, progress: bo
             "first_pick": next(i for i, lead in enumerate(leaders) if lead >= 0),
             "success": [[float(s["success_rate"]) for s in sc] for sc in scores],
             "steps": [[s["mean_steps_success"] for s in sc] for sc in scores]}
-
-
-def from_first_pick(run: dict[str, Any]) -> dict[str, Any]:
-    """The part of :func:`run_history`'s record that :func:`summarize` takes. Every actor
-    flew its own pursuer up to the first pick, so the passivity there is 0 either way."""
-    k = run["first_pick"]
-    return {"episodes": run["episodes"][k:], "leader": run["leader"][k:],
-            "success": run["success"][k:]}
 
 
 def plot(runs: dict[str, dict[str, Any]], path: Path) -> Path:
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
     task, _ = read_run_config(dirs[0] / "config.toml")
     runs = {d.name: run_history(d, task, args.episodes, args.seed, progress=True) for d in dirs}
     out = {"episodes": args.episodes, "seed": args.seed, "runs": runs,
-           **summarize([from_first_pick(r) for r in runs.values()])}
+           **summarize(list(runs.values()))}
     write_text_atomic(study / "leader_history.json", json.dumps(out, indent=1, default=float))
     plot(runs, study / "leader_history.png")
     print(json.dumps({k: v for k, v in out.items() if k != "runs"}, default=float))
