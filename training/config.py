@@ -6,9 +6,10 @@ error. ``replay_size`` left out (or 0) resolves to the paper's value: 1e5, 2e5 w
 The checks are the task's (:class:`mamtp_mj.config.Table`): the same types, the same one-line
 errors. ``algo`` is a :class:`Algo` (a plain string in TOML).
 
-Two options were removed after their trials (:data:`REMOVED_OPTIONS`, docs/training.md "Tried
-and dropped"): a config that sets them is refused like any unknown key; a run folder written
-before their removal still reads (:func:`read_run_config`).
+Options removed after their trials are :data:`REMOVED_OPTIONS` (docs/training.md): a config
+that sets one is refused in one line naming the last commit that had it (so its results stay
+reproducible from git); a run folder written before the removal, which holds them at their
+"off" values, still reads (:func:`read_run_config`).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.evaluation.scripted import PN_GAIN, PN_PURSUIT_GAIN
@@ -64,26 +65,35 @@ class DaoLeaderPick(StrEnum):
     EVALUATED = "evaluated"  # beyond the paper: each actor evaluated as every pursuer's leader
 
 
-class ActorOthers(StrEnum):
-    """Where MATD3's actor step takes the other pursuers' actions from (learner-only)."""
-
-    BATCH = "batch"  # the replayed actions, as MADDPG and MATD3 do (the paper's MATD3)
-    CURRENT = "current"  # beyond the paper: each other pursuer's current actor, pi_j(o_j)
-
-
 # The fields that only decide which policy a finished run delivers (training.run.deliver),
 # never how it trains: finished runs can be delivered again under other values.
 DELIVERY_FIELDS = ("average_last", "final_leader", "final_leader_episodes", "final_leader_by")
 
 LR_STEPS = 20  # the linear schedule's steps (of 5 % of the episodes each)
 
-# Options removed from TrainConfig after their trials (docs/training.md, "Tried and dropped"),
-# each with its "off" value. A run's config.toml (and a checkpoint's "train" dict) written before
-# the removal holds them at these values: read_run_config drops them there; anywhere else (a
-# training config a person writes) they are unknown keys.
-REMOVED_OPTIONS: dict[str, Any] = {
-    "pursuit_prior": False,  # a fixed pure-pursuit skip on the actor (the pn_prior stayed)
-    "train_speeds": [],  # training environments split over several relative speeds
+
+
+class Removed(NamedTuple):
+    """A retired option: its "off" value, and the last commit whose trainer had it."""
+
+    off: Any
+    commit: str
+
+
+TRIED_COMMIT = "977c9c0"  # the last commit with the five learner options tried and not kept
+
+# Options removed from TrainConfig after their trials (docs/training.md), each with its "off"
+# value and the last commit that had it (``git checkout COMMIT`` reruns a config that sets it).
+# A run's config.toml (or a sweep's sweep.toml) written before the removal holds them at their
+# off values: read_run_config drops them there; a config a person writes may not name them.
+REMOVED_OPTIONS: dict[str, Removed] = {
+    "pursuit_prior": Removed(False, "a455220"),  # a fixed pure-pursuit skip (the pn_prior stayed)
+    "train_speeds": Removed([], "a455220"),  # training environments at several relative speeds
+    "n_step": Removed(1, TRIED_COMMIT),  # n-step critic targets
+    "critic_layer_norm": Removed(False, TRIED_COMMIT),  # a layer norm in the critics
+    "shared_actor": Removed(False, TRIED_COMMIT),  # one actor's parameters for every pursuer
+    "actor_others": Removed("batch", TRIED_COMMIT),  # the others' current actions in actor steps
+    "reward_scale": Removed(1.0, TRIED_COMMIT),  # the critics' reward times this
 }
 
 
@@ -145,8 +155,6 @@ class TrainConfig:
     #   as a quadrotor does; evaluation keeps the task's model (docs/pursuit3d.md)
     apf_lead: float = 0.0  # training-only, s: pursuers repel each other from their positions
     #   predicted this far ahead, as in Pursuit3D (SimConfig.apf_lead)
-    reward_scale: float = 1.0  # learner-only: the critics learn on the task's reward times this
-    #   (returns, DAO's leader pick and every metric keep the task's reward; 1 = the paper)
     critic_grad_clip: float = 0.0  # learner-only: each critic network's gradient is scaled to an
     #   L2 norm of at most this before its Adam step (0: no clipping, the paper)
     average_last: float = 0.0  # learner-only: the final policy (policy.pt) is the mean of the
@@ -167,18 +175,6 @@ class TrainConfig:
     #   beyond the paper, "evaluated": at each pick every actor flies every pursuer on
     #   eval_episodes fresh episodes (a seed of their own, neither eval_seed nor a training
     #   seed) and the best (highest success, then fewer steps) leads
-    n_step: int = 1  # learner-only, beyond the paper: the critics learn on n-step returns, the
-    #   discounted sum of up to n_step rewards, then gamma^m times the target critics' value m
-    #   steps later (training.replay.NStepWindow); 1: one-step targets (the paper)
-    critic_layer_norm: bool = False  # learner-only, beyond the paper: every hidden layer of the
-    #   critics is normalised over its units (a layer norm without learned scale or shift)
-    #   before its ReLU; the actors are unchanged
-    shared_actor: bool = False  # beyond the paper, MATD3 only: one actor's parameters shared by
-    #   every pursuer (the n actors start equal and every step applies the sum of their
-    #   gradients to each, which is parameter sharing); the critics stay per pursuer
-    actor_others: ActorOthers = ActorOthers.BATCH  # MATD3 only: in actor i's step the other
-    #   pursuers' actions are the replayed ones ("batch", the paper's MATD3) or, beyond the
-    #   paper, what their actors do now ("current": pi_j(o_j), held fixed in actor i's step)
     threads: int = 1  # torch.set_num_threads (measured on 2 cores: 1 is fastest)
     device: str = "cpu"  # torch device: "cpu" or "cuda"
 
@@ -228,7 +224,7 @@ def _validate(c: TrainConfig) -> None:
           "a non-empty list of positive integers")
     check(c, ("episodes", "batch_size", "policy_delay", "num_envs", "dao_epsilon",
               "eval_every", "eval_episodes", "checkpoint_every", "threads",
-              "expl_decay_episodes", "n_step"), lambda v: v >= 1, "must be at least 1")
+              "expl_decay_episodes"), lambda v: v >= 1, "must be at least 1")
     check(c, "replay_size", lambda v: v >= 0, "must be >= 0 (0: the paper's size for the team)")
     if c.replay_size and c.replay_size < c.batch_size:
         _fail("replay_size", c.replay_size, f"must be at least batch_size={c.batch_size}")
@@ -242,7 +238,6 @@ def _validate(c: TrainConfig) -> None:
     check(c, ("target_noise", "target_noise_clip", "expl_noise", "expl_noise_final",
               "updates_per_step"), lambda v: v >= 0, "must be >= 0")
     check(c, "residual_bound", lambda v: v >= 0, "must be >= 0 (0: unbounded)")
-    check(c, "reward_scale", lambda v: v > 0, "must be positive (1: the task's reward)")
     check(c, "critic_grad_clip", lambda v: v >= 0, "must be >= 0 (0: no clipping)")
     check(c, "average_last", lambda v: 0.0 <= v < 1.0, "must be in [0, 1) (0: the last policy)")
     check(c, "final_leader_episodes", lambda v: v >= 0, "must be >= 0 (0: eval_episodes)")
@@ -255,12 +250,6 @@ def _validate(c: TrainConfig) -> None:
     if c.dao_leader_pick != DaoLeaderPick.RETURNS and c.algo != Algo.DAO_MATD3:
         _fail("dao_leader_pick", str(c.dao_leader_pick), "picks DAO's leader: set algo = "
               "'dao-matd3' (or leave it 'returns')")
-    if c.shared_actor and c.algo != Algo.MATD3:
-        _fail("shared_actor", c.shared_actor, "is for algo = 'matd3': with one shared actor "
-              "DAO's leader has nothing to choose from")
-    if c.actor_others != ActorOthers.BATCH and c.algo != Algo.MATD3:
-        _fail("actor_others", str(c.actor_others), "is for algo = 'matd3': DAO's replayed "
-              "actions are the leader's (or leave it 'batch')")
     if c.pn_prior and c.encircle_prior:
         _fail("encircle_prior", c.encircle_prior, "is one prior and pn_prior another: set one")
     if c.residual_bound > 0 and not (c.pn_prior or c.encircle_prior):
@@ -275,19 +264,27 @@ def _validate(c: TrainConfig) -> None:
 
 
 def train_from_dict(data: Mapping[str, Any], source: str = "train") -> TrainConfig:
-    """Build a :class:`TrainConfig` from a mapping, refusing unknown keys (one-line error)."""
+    """Build a :class:`TrainConfig` from a mapping, refusing unknown keys and the
+    :data:`REMOVED_OPTIONS` (one-line error; a removed one names its last commit)."""
+    for key in sorted(set(data) & set(REMOVED_OPTIONS)):
+        commit = REMOVED_OPTIONS[key].commit
+        raise TrainConfigError(f"{source}: unknown train key {key!r}: the option was removed "
+                               f"after its trial; commit {commit} is the last to have it "
+                               f"(git checkout {commit} reruns this config)")
     return TRAIN_TABLE.from_dict(data, source)
 
 
 def drop_removed_options(train: Mapping[str, Any], source: str = "train") -> dict[str, Any]:
     """A ``[train]`` table written before :data:`REMOVED_OPTIONS` went (an old run's
-    ``config.toml`` or checkpoint), without them. Such a file holds them at their "off" value;
-    one that had one on is refused (one line): this code cannot continue or repeat that run."""
+    ``config.toml``, a sweep's ``sweep.toml``), without them. Such a file holds them at their
+    "off" value; one that had one on is refused (one line naming the option's last commit):
+    this code cannot continue or repeat that run."""
     out = dict(train)
-    for key, off in REMOVED_OPTIONS.items():
+    for key, (off, commit) in REMOVED_OPTIONS.items():
         if key in out and out.pop(key) != off:
             _fail(key, train[key], f"the option was removed ({source}; docs/training.md): its "
-                  f"only value now is {off!r}")
+                  f"only value now is {off!r}; commit {commit} is the last to have it "
+                  f"(git checkout {commit} continues this run)")
     return out
 
 

@@ -12,12 +12,8 @@ every agent with one batched call per layer. TD3's three ingredients, as the MAT
    targets by Polyak averaging with rate tau.
 
 Actor i's loss is -Q_i1 with agent i's action replaced by pi_i(o_i) and the other agents'
-actions taken from the replay batch (MADDPG's centralized critic); with ``actor_others =
-"current"`` (beyond the paper, MATD3 only) they are the other actors' current actions
-pi_j(o_j), held fixed. Every agent's parameters get only its own loss's gradient (losses are
-summed over agents; the networks share no weight), except with ``shared_actor`` (beyond the
-paper): then the n actors are one actor's parameters, n equal copies each stepped on the sum of
-the n gradients.
+actions taken from the replay batch (MADDPG's centralized critic). Every agent's parameters get
+only its own loss's gradient (losses are summed over agents; the networks share no weight).
 
 DAO-MATD3 changes only who acts while collecting (:func:`pick_leader`): once the replay buffer
 is full, every epsilon episodes the pursuer m with the highest mean return over the last epsilon
@@ -25,8 +21,10 @@ episodes becomes the leader, and actor m chooses the action of every pursuer fro
 pursuer's own observation. Nothing is copied between agents: every actor, critic, target
 network and optimizer state keeps training from its own pursuer's losses.
 
-:class:`LoopMATD3` is the same update written as a Python loop over agents with separate
-per-agent layers: the numerical reference for the tests and the baseline of the benchmark.
+:class:`Learners` holds the one update, written over K learners of one config stacked on the
+group axis: :class:`MATD3` is K = 1, :class:`StackedMATD3` (the side-by-side trainer) K > 1.
+The per-agent-loop reference of the update lives in :mod:`mamtp.bench.loop_matd3` (the tests'
+oracle and the batching benchmark's baseline).
 """
 
 from __future__ import annotations
@@ -37,8 +35,8 @@ import numpy as np
 import torch
 
 from mamtp_mj.task import Obs, TaskConfig
-from training.config import ActorOthers, TrainConfig
-from training.networks import LoopMLP, Prior, StackedMLP, flat_skip
+from training.config import TrainConfig
+from training.networks import Prior, StackedMLP, flat_skip
 from training.replay import Batch
 
 
@@ -89,7 +87,7 @@ def add_noise(a: np.ndarray, noise_std: float, rng: np.random.Generator | None =
     return a.astype(np.float32)
 
 
-def set_lr_factor(agent: MATD3 | StackedMATD3, factor: float) -> None:
+def set_lr_factor(agent: Learners, factor: float) -> None:
     """Set the learning rates of ``agent``'s Adams to its config's ``actor_lr`` and
     ``critic_lr`` times ``factor`` (the config's ``lr_schedule``, TrainConfig.lr_factor)."""
     for opt, lr in ((agent.actor_opt, agent.cfg.actor_lr), (agent.critic_opt, agent.cfg.critic_lr)):
@@ -98,21 +96,96 @@ def set_lr_factor(agent: MATD3 | StackedMATD3, factor: float) -> None:
 
 
 def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, net: StackedMLP | None = None,
-                  clip: float = 0.0, share: int = 0) -> None:
+                  clip: float = 0.0) -> None:
     """One optimizer step on ``loss``; with ``clip`` > 0, each of ``net``'s networks' gradient
-    first scaled to an L2 norm of at most ``clip``; with ``share`` > 0, each network's gradient
-    the sum over its block of ``share`` networks (parameter sharing, ``shared_actor``)."""
+    first scaled to an L2 norm of at most ``clip``."""
     opt.zero_grad(set_to_none=True)
     loss.backward()
-    if net is not None and share:
-        net.sum_grads_within_blocks_(share)
     if clip and net is not None:
         net.clip_grad_norm_per_group_(clip)
     opt.step()
 
 
-class MATD3:
-    """All agents' actors, twin critics, targets and Adam optimizers; batched over agents."""
+class Learners:
+    """K learners of one config (K n actors, 2 K n critics, targets, two Adams) and the one
+    MATD3 update of all of them, learner k on its own batch and smoothing noise.
+
+    Layout (learner-major): actor group k n + i is learner k's actor i; critic group
+    q K n + k n + i is learner k's Q_{i,q+1} (every Q_1, then every Q_2: the actor step's
+    critics are one slice). K = 1 is one learner's own layout (:class:`MATD3`). Adam being
+    elementwise, one Adam over the stacked tensors is K Adams; the learners share one update
+    count. Subclasses set the attributes below.
+    """
+
+    k: int  # learners
+    n: int  # pursuers per learner
+    cfg: TrainConfig
+    device: torch.device
+    actor: StackedMLP
+    critic: StackedMLP
+    actor_target: StackedMLP
+    critic_target: StackedMLP
+    actor_opt: torch.optim.Optimizer
+    critic_opt: torch.optim.Optimizer
+    updates: int  # critic gradient steps taken
+    _eye: torch.Tensor  # [1, n, 1, n]: row i picks agent i's own action in actor i's joint one
+
+    @torch.no_grad()
+    def _targets(self, rew: torch.Tensor, next_obs: torch.Tensor, term: torch.Tensor,
+                 noise: torch.Tensor) -> torch.Tensor:
+        """Critic targets y [K n, B] (learner-major) of rewards [K, B, n], next observations
+        [K, B, n, d], terminations [K, B] and smoothing noise [K, B, n]: every agent's smoothed
+        target action, twin target critics."""
+        k, bsz, n, d = next_obs.shape
+        kn = k * n
+        na = self.actor_target(next_obs.transpose(1, 2).reshape(kn, bsz, d))[..., 0]
+        next_act = (na.reshape(k, n, bsz).transpose(1, 2) + noise).clamp(-1.0, 1.0)
+        x_next = torch.cat([next_obs.reshape(k, bsz, -1), next_act], 2)
+        q_next = self.critic_target(self._per_critic(x_next))[..., 0]  # [2Kn, B]
+        return td_target(rew.transpose(1, 2).reshape(kn, bsz),
+                         term[:, None].expand(k, n, bsz).reshape(kn, bsz),
+                         q_next[:kn], q_next[kn:], self.cfg.gamma)
+
+    def _update(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor,
+                next_obs: torch.Tensor, term: torch.Tensor, noise: torch.Tensor
+                ) -> dict[str, float]:
+        """One critic step of every learner on its batch (leading axis K: obs [K, B, n, d],
+        act and rew [K, B, n], term [K, B]) and smoothing noise [K, B, n]; every
+        ``policy_delay``-th call also an actor step and the soft target updates. Returns the
+        losses, summed over learners and agents."""
+        c, n = self.cfg, self.n
+        k, bsz, _, d = obs.shape
+        kn = k * n
+        joint_obs = obs.reshape(k, bsz, -1)
+        # -- critic: clipped double-Q target with smoothed target actions of every agent
+        y = self._targets(rew, next_obs, term, noise)
+        q = self.critic(self._per_critic(torch.cat([joint_obs, act], 2)))[..., 0]  # [2Kn, B]
+        critic_loss = ((q - torch.cat([y, y])) ** 2).mean(dim=1).sum()
+        gradient_step(self.critic_opt, critic_loss, self.critic, c.critic_grad_clip)
+        self.updates += 1
+        out = {"critic_loss": critic_loss.item()}
+        # -- delayed actor step: agent i's action replaced by pi_i(o_i), the others' from the batch
+        if self.updates % c.policy_delay == 0:
+            pi = self.actor(obs.transpose(1, 2).reshape(kn, bsz, d))[..., 0].reshape(k, n, bsz)
+            joint_act = act[:, None] * (1.0 - self._eye) + pi[..., None] * self._eye  # [K,n,B,n]
+            x = torch.cat([joint_obs[:, None].expand(k, n, bsz, -1), joint_act], 3)
+            q1 = self.critic(x.reshape(kn, bsz, -1), index=slice(0, kn), detach=True)[..., 0]
+            actor_loss = -q1.mean(dim=1).sum()
+            gradient_step(self.actor_opt, actor_loss, self.actor)
+            self.actor_target.soft_update_from(self.actor, c.tau)
+            self.critic_target.soft_update_from(self.critic, c.tau)
+            out["actor_loss"] = actor_loss.item()
+        return out
+
+    def _per_critic(self, x: torch.Tensor) -> torch.Tensor:
+        """Learner inputs [K, B, in] as the stacked critics' inputs [2 K n, B, in]."""
+        k, bsz, width = x.shape
+        return x[None, :, None].expand(2, k, self.n, bsz, width).reshape(2 * k * self.n, bsz, width)
+
+
+class MATD3(Learners):
+    """One learner: all agents' actors, twin critics, targets and Adam optimizers, batched
+    over agents (:class:`Learners` with K = 1)."""
 
     def __init__(
         self,
@@ -123,7 +196,7 @@ class MATD3:
         actor_skip: Sequence[float] | None = None,
         actor_prior: Prior | None = None,
     ) -> None:
-        self.n, self.obs_dim, self.cfg = n_agents, obs_dim, cfg
+        self.k, self.n, self.obs_dim, self.cfg = 1, n_agents, obs_dim, cfg
         self.device = torch.device(cfg.device)
         self.gen = torch.Generator().manual_seed(seed)  # init and smoothing noise (CPU stream)
         joint = n_agents * obs_dim + n_agents
@@ -138,14 +211,10 @@ class MATD3:
             with torch.no_grad():
                 self.actor.weights[-1].zero_()
                 self.actor.biases[-1].zero_()
-        if cfg.shared_actor:  # one actor for every pursuer: n equal copies, kept equal
-            self.actor.share_within_blocks_(n_agents)
-        norm = cfg.critic_layer_norm
-        self.critic = StackedMLP(2 * n_agents, [joint, *hidden, 1], generator=self.gen,
-                                 layer_norm=norm)
+        self.critic = StackedMLP(2 * n_agents, [joint, *hidden, 1], generator=self.gen)
         self.actor_target = StackedMLP(n_agents, [obs_dim, *hidden, 1], out_tanh=True,
                                        skip=actor_skip, residual_bound=bound, prior=actor_prior)
-        self.critic_target = StackedMLP(2 * n_agents, [joint, *hidden, 1], layer_norm=norm)
+        self.critic_target = StackedMLP(2 * n_agents, [joint, *hidden, 1])
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
         for net in (self.actor, self.critic, self.actor_target, self.critic_target):
@@ -154,8 +223,8 @@ class MATD3:
             p.requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
-        self.updates = 0  # critic gradient steps taken
-        self._eye = torch.eye(n_agents, device=self.device)[:, None, :]  # [n, 1, n]
+        self.updates = 0
+        self._eye = torch.eye(n_agents, device=self.device)[None, :, None, :]
 
     # ---- acting ----
     @torch.no_grad()
@@ -183,50 +252,17 @@ class MATD3:
         return eps.clamp(-c.target_noise_clip, c.target_noise_clip).to(self.device)
 
     # ---- learning ----
-    @torch.no_grad()
     def target(self, batch: Batch, noise: torch.Tensor) -> torch.Tensor:
-        """Critic targets y [n, B]: every agent's smoothed target action, twin target critics."""
-        next_obs = batch.next_obs
-        next_act = self.actor_target(next_obs.transpose(0, 1))[..., 0].T  # [B, n]
-        next_act = (next_act + noise).clamp(-1.0, 1.0)
-        x_next = torch.cat([next_obs.reshape(len(next_obs), -1), next_act], 1)
-        q_next = self.critic_target(x_next)[..., 0]  # [2n, B]
-        return td_target(batch.rew.T, batch.term[None], q_next[: self.n], q_next[self.n :],
-                         self.cfg.gamma)
+        """Critic targets y [n, B] of a batch and smoothing noise [B, n]."""
+        return self._targets(batch.rew[None], batch.next_obs[None], batch.term[None], noise[None])
 
     def update(self, batch: Batch, noise: torch.Tensor | None = None) -> dict[str, float]:
         """One critic gradient step for every agent; every ``policy_delay``-th call also an
         actor step and the soft target updates. ``noise`` [B, n]: the smoothing noise (drawn
         when None). Returns the losses (summed over agents)."""
-        c, n = self.cfg, self.n
-        obs, act = batch.obs, batch.act
-        bsz = obs.shape[0]
-        joint_obs = obs.reshape(bsz, -1)
         if noise is None:
-            noise = self.smoothing_noise(bsz)
-
-        # -- critic: clipped double-Q target with smoothed target actions of every agent
-        y = self.target(batch, noise)  # [n, B]
-        q = self.critic(torch.cat([joint_obs, act], 1))[..., 0]  # [2n, B]
-        critic_loss = ((q - torch.cat([y, y])) ** 2).mean(dim=1).sum()
-        gradient_step(self.critic_opt, critic_loss, self.critic, c.critic_grad_clip)
-        self.updates += 1
-        out = {"critic_loss": critic_loss.item()}
-
-        # -- delayed actor step: agent i's action replaced by pi_i(o_i), the others' from the
-        #    batch (or, with actor_others = "current", pi_j(o_j) held fixed)
-        if self.updates % c.policy_delay == 0:
-            pi = self.actor(obs.transpose(0, 1))[..., 0]  # [n, B]
-            others = pi.detach().T if c.actor_others == ActorOthers.CURRENT else act  # [B, n]
-            joint_act = others[None] * (1.0 - self._eye) + pi[:, :, None] * self._eye  # [n, B, n]
-            x = torch.cat([joint_obs.expand(n, -1, -1), joint_act], 2)
-            q1 = self.critic(x, index=slice(0, n), detach=True)[..., 0]  # [n, B]
-            actor_loss = -q1.mean(dim=1).sum()
-            gradient_step(self.actor_opt, actor_loss, self.actor, share=n if c.shared_actor else 0)
-            self.actor_target.soft_update_from(self.actor, c.tau)
-            self.critic_target.soft_update_from(self.critic, c.tau)
-            out["actor_loss"] = actor_loss.item()
-        return out
+            noise = self.smoothing_noise(batch.obs.shape[0])
+        return self._update(*(t[None] for t in batch), noise[None])
 
     # ---- state ----
     def state_dict(self) -> dict:
@@ -251,77 +287,13 @@ class MATD3:
         self.gen.set_state(state["gen"])
 
 
-class LoopMATD3:
-    """The same update as :meth:`MATD3.update`, one Python iteration per agent and per critic,
-    on separate per-agent layers (initialised as copies of a :class:`MATD3`'s networks)."""
-
-    def __init__(self, ref: MATD3) -> None:
-        self.n, self.cfg = ref.n, ref.cfg
-        self.actor, self.critic = LoopMLP(ref.actor), LoopMLP(ref.critic)
-        self.actor_target = LoopMLP(ref.actor_target)
-        self.critic_target = LoopMLP(ref.critic_target)
-        for net in (self.actor, self.critic, self.actor_target, self.critic_target):
-            net.to(ref.device)
-        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
-            p.requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=ref.cfg.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=ref.cfg.critic_lr)
-        self.updates = 0
-
-    target = MATD3.target  # the critic targets do not depend on how the update is laid out
-
-    def update(self, batch: Batch, noise: torch.Tensor) -> dict[str, float]:
-        c, n = self.cfg, self.n
-        obs, act, rew, next_obs, term = batch
-        bsz = obs.shape[0]
-        joint_obs, joint_next = obs.reshape(bsz, -1), next_obs.reshape(bsz, -1)
-        with torch.no_grad():
-            next_act = torch.stack(
-                [self.actor_target.forward_one(j, next_obs[:, j])[:, 0] for j in range(n)], 1
-            )
-            next_act = (next_act + noise).clamp(-1.0, 1.0)
-            x_next = torch.cat([joint_next, next_act], 1)
-            ys = []
-            for i in range(n):
-                q1 = self.critic_target.forward_one(i, x_next)[:, 0]
-                q2 = self.critic_target.forward_one(n + i, x_next)[:, 0]
-                ys.append(td_target(rew[:, i], term, q1, q2, c.gamma))
-        x = torch.cat([joint_obs, act], 1)
-        critic_loss = sum(
-            ((self.critic.forward_one(g, x)[:, 0] - ys[g % n]) ** 2).mean() for g in range(2 * n)
-        )
-        gradient_step(self.critic_opt, critic_loss)
-        self.updates += 1
-        out = {"critic_loss": critic_loss.item()}
-        if self.updates % c.policy_delay == 0:
-            actor_loss, others = 0.0, act
-            if c.actor_others == ActorOthers.CURRENT:
-                with torch.no_grad():
-                    others = torch.stack([self.actor.forward_one(j, obs[:, j])[:, 0]
-                                          for j in range(n)], 1)
-            for i in range(n):
-                a = others.clone()
-                a[:, i] = self.actor.forward_one(i, obs[:, i])[:, 0]
-                q1 = self.critic.forward_one(i, torch.cat([joint_obs, a], 1), detach=True)
-                actor_loss = actor_loss - q1.mean()
-            gradient_step(self.actor_opt, actor_loss)
-            self.actor_target.soft_update_from(self.actor, c.tau)
-            self.critic_target.soft_update_from(self.critic, c.tau)
-            out["actor_loss"] = actor_loss.item()
-        return out
-
-
-class StackedMATD3:
-    """K :class:`MATD3` learners of one config stacked on the group axis, for one batched
-    update of all of them (the side-by-side trainer, :mod:`training.side_by_side`).
-
-    Actors are one :class:`StackedMLP` of K n groups (learner-major: group k n + i is learner
-    k's actor i); critics one of 2 K n groups, [Q_1 of every learner, then Q_2 of every
-    learner] (group q K n + k n + i is learner k's critic Q_{i,q+1}), so that the actor step's
-    Q_1 critics are one slice. The learners must be in lockstep (the same update count: one
-    Adam step count); Adam being elementwise, one Adam over the stacked tensors is K Adams.
-    Each learner draws its smoothing noise from its own generator. While stacked, the K
-    :class:`MATD3` objects are stale: :meth:`sync` writes learner k's slices back into it.
+class StackedMATD3(Learners):
+    """K :class:`MATD3` learners of one config stacked on the group axis (:class:`Learners`'
+    layout), for one batched update of all of them (the side-by-side trainer,
+    :mod:`training.side_by_side`). The learners must be in lockstep (the same update count:
+    one Adam step count). Each learner draws its smoothing noise from its own generator.
+    While stacked, the K :class:`MATD3` objects are stale: :meth:`sync` writes learner k's
+    slices back into it.
     """
 
     def __init__(self, agents: Sequence[MATD3]) -> None:
@@ -342,8 +314,7 @@ class StackedMATD3:
             groups = kn if name.startswith("actor") else 2 * kn
             stacked = StackedMLP(groups, net.sizes, out_tanh=net.out_tanh,
                                  generator=torch.Generator(), skip=flat_skip(net.skip),
-                                 residual_bound=net.residual_bound, prior=net.prior,
-                                 layer_norm=net.layer_norm).to(self.device)
+                                 residual_bound=net.residual_bound, prior=net.prior).to(self.device)
             with torch.no_grad():
                 for mine, *theirs in zip(stacked.parameters(),
                                          *(getattr(a, name).parameters() for a in agents),
@@ -437,41 +408,10 @@ class StackedMATD3:
 
     # ---- learning ----
     def update(self, batches: Sequence[Batch], noises: Sequence[torch.Tensor] | None = None
-               ) -> None:
+               ) -> dict[str, float]:
         """One :meth:`MATD3.update` of every stacked learner, learner k on ``batches[k]``
         (smoothing noise ``noises[k]``, drawn from learner k's generator when None)."""
-        c, n, k = self.cfg, self.n, self.k
-        obs, act, rew, next_obs, term = (torch.stack(list(t)) for t in zip(*batches, strict=True))
-        bsz, d = obs.shape[1], obs.shape[-1]
+        stacked = [torch.stack(list(t)) for t in zip(*batches, strict=True)]
         if noises is None:
-            noises = [a.smoothing_noise(bsz) for a in self.agents]
-        noise = torch.stack(list(noises))  # [K, B, n]
-        joint_obs = obs.reshape(k, bsz, -1)
-        with torch.no_grad():  # critic targets, as MATD3.target
-            na = self.actor_target(next_obs.transpose(1, 2).reshape(k * n, bsz, d))[..., 0]
-            next_act = (na.reshape(k, n, bsz).transpose(1, 2) + noise).clamp(-1.0, 1.0)
-            x_next = torch.cat([next_obs.reshape(k, bsz, -1), next_act], 2)
-            q_next = self.critic_target(self._per_critic(x_next))[..., 0]  # [2Kn, B]
-            kn = k * n
-            y = td_target(rew.transpose(1, 2).reshape(kn, bsz),
-                          term[:, None].expand(k, n, bsz).reshape(kn, bsz),
-                          q_next[:kn], q_next[kn:], c.gamma)
-        q = self.critic(self._per_critic(torch.cat([joint_obs, act], 2)))[..., 0]
-        critic_loss = ((q - torch.cat([y, y])) ** 2).mean(dim=1).sum()
-        gradient_step(self.critic_opt, critic_loss, self.critic, c.critic_grad_clip)
-        self.updates += 1
-        if self.updates % c.policy_delay == 0:
-            pi = self.actor(obs.transpose(1, 2).reshape(kn, bsz, d))[..., 0].reshape(k, n, bsz)
-            others = pi.detach().transpose(1, 2) if c.actor_others == ActorOthers.CURRENT else act
-            joint_act = others[:, None] * (1.0 - self._eye) + pi[..., None] * self._eye
-            x = torch.cat([joint_obs[:, None].expand(k, n, bsz, -1), joint_act], 3)
-            q1 = self.critic(x.reshape(kn, bsz, -1), index=slice(0, kn), detach=True)[..., 0]
-            actor_loss = -q1.mean(dim=1).sum()
-            gradient_step(self.actor_opt, actor_loss, self.actor, share=n if c.shared_actor else 0)
-            self.actor_target.soft_update_from(self.actor, c.tau)
-            self.critic_target.soft_update_from(self.critic, c.tau)
-
-    def _per_critic(self, x: torch.Tensor) -> torch.Tensor:
-        """Learner inputs [K, B, in] as the stacked critics' inputs [2 K n, B, in]."""
-        k, bsz, width = x.shape
-        return x[None, :, None].expand(2, k, self.n, bsz, width).reshape(2 * k * self.n, bsz, width)
+            noises = [a.smoothing_noise(stacked[0].shape[1]) for a in self.agents]
+        return self._update(*stacked, torch.stack(list(noises)))

@@ -3,8 +3,7 @@
 Weights of layer l have shape [G, in, out] and biases [G, 1, out]; an input of shape
 [G, B, in] (or [B, in], shared by every network) gives [G, B, out] through ``torch.baddbmm``.
 Stacking all agents' actors (G = n) and critics (G = 2 n) on this agent axis replaces a Python
-loop over agents. :class:`LoopMLP` holds the same networks as a list of per-network layers for
-the per-agent-loop reference (tests) and the batching benchmark.
+loop over agents (the per-agent-loop reference: :mod:`mamtp.bench.loop_matd3`).
 """
 
 from __future__ import annotations
@@ -46,17 +45,8 @@ def add_skip(h: torch.Tensor, x: torch.Tensor, pairs: tuple[tuple[int, float], .
     return h if prior is None else h + prior(x)
 
 
-def hidden_activation(h: torch.Tensor, layer_norm: bool) -> torch.Tensor:
-    """ReLU of a hidden pre-activation, after a layer norm (no learned scale or shift) over its
-    units when ``layer_norm``."""
-    if layer_norm:
-        return torch.relu(nn.functional.layer_norm(h, h.shape[-1:]))
-    return torch.relu_(h)
-
-
 class StackedMLP(nn.Module):
-    """G MLPs (ReLU hidden layers, linear output, optional tanh) with stacked weights;
-    ``layer_norm``: each hidden layer normalised over its units before the ReLU."""
+    """G MLPs (ReLU hidden layers, linear output, optional tanh) with stacked weights."""
 
     def __init__(
         self,
@@ -67,11 +57,9 @@ class StackedMLP(nn.Module):
         skip: Sequence[float] | None = None,
         residual_bound: float = 0.0,
         prior: Prior | None = None,
-        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         self.groups = groups
-        self.layer_norm = layer_norm
         self.prior = prior  # fixed (no weights) pre-activation added to the output: x -> [..., 1]
         # with a skip: > 0 bounds the MLP's part of the pre-activation to +-residual_bound
         # (bound * tanh(MLP)); 0 leaves it unbounded
@@ -122,7 +110,7 @@ class StackedMLP(nn.Module):
                 raise ValueError(f"input has {x.shape[0]} groups, the networks {g}")
             h = torch.baddbmm(bs[0], x, ws[0])
         for w, b in zip(ws[1:], bs[1:], strict=True):
-            h = torch.baddbmm(b, hidden_activation(h, self.layer_norm), w)
+            h = torch.baddbmm(b, torch.relu_(h), w)
         h = add_skip(h, x, self.skip, self.residual_bound, self.prior)
         return torch.tanh(h) if self.out_tanh else h
 
@@ -139,78 +127,7 @@ class StackedMLP(nn.Module):
             g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
 
     @torch.no_grad()
-    def sum_grads_within_blocks_(self, block: int) -> None:
-        """Replace each network's gradient by the sum over its block of ``block`` consecutive
-        networks (groups k block .. k block + block - 1), so that networks which start equal
-        and take the same optimizer steps stay equal: parameter sharing within each block."""
-        for p in self.parameters():
-            if p.grad is not None:
-                g = self._blocks(p.grad, block)
-                g.copy_(g.sum(1, keepdim=True).expand_as(g))
-
-    @torch.no_grad()
-    def share_within_blocks_(self, block: int) -> None:
-        """Copy the first network of each block of ``block`` consecutive networks to the rest."""
-        for p in self.parameters():
-            v = self._blocks(p, block)
-            v.copy_(v[:, :1].expand_as(v))
-
-    def _blocks(self, t: torch.Tensor, block: int) -> torch.Tensor:
-        """A [G, ...] tensor viewed as [G / block, block, ...] (a one-line error otherwise)."""
-        if self.groups % block:
-            raise ValueError(f"{self.groups} networks do not split into blocks of {block}")
-        return t.view(self.groups // block, block, *t.shape[1:])
-
-    @torch.no_grad()
     def soft_update_from(self, online: StackedMLP, tau: float) -> None:
         """self <- tau * online + (1 - tau) * self (all groups at once)."""
         for mine, theirs in zip(self.parameters(), online.parameters(), strict=True):
             mine.lerp_(theirs, tau)
-
-
-class LoopMLP(nn.Module):
-    """The same G MLPs as separate per-network layers, evaluated by a Python loop."""
-
-    def __init__(self, stacked: StackedMLP) -> None:
-        super().__init__()
-        self.groups = stacked.groups
-        self.out_tanh = stacked.out_tanh
-        self.skip = stacked.skip
-        self.residual_bound = stacked.residual_bound
-        self.prior = stacked.prior
-        self.layer_norm = stacked.layer_norm
-        self.nets = nn.ModuleList()
-        for g in range(stacked.groups):
-            layers = nn.ModuleList()
-            for w, b in zip(stacked.weights, stacked.biases, strict=True):
-                lin = nn.Linear(w.shape[1], w.shape[2])
-                with torch.no_grad():
-                    lin.weight.copy_(w[g].T)
-                    lin.bias.copy_(b[g, 0])
-                layers.append(lin)
-            self.nets.append(layers)
-
-    def forward_one(self, g: int, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
-        """Network g on x [B, in] -> [B, out]."""
-        h = x
-        layers = self.nets[g]
-        for k, lin in enumerate(layers):
-            w, b = (lin.weight.detach(), lin.bias.detach()) if detach else (lin.weight, lin.bias)
-            h = nn.functional.linear(h, w, b)
-            if k < len(layers) - 1:
-                h = hidden_activation(h, self.layer_norm)
-        h = add_skip(h, x, self.skip, self.residual_bound, self.prior)
-        return torch.tanh(h) if self.out_tanh else h
-
-    @torch.no_grad()
-    def soft_update_from(self, online: LoopMLP, tau: float) -> None:
-        for mine, theirs in zip(self.parameters(), online.parameters(), strict=True):
-            mine.lerp_(theirs, tau)
-
-    def to_stacked(self) -> list[torch.Tensor]:
-        """Weights and biases in the stacked layout [w0, b0, w1, b1, ...] (for comparisons)."""
-        out: list[torch.Tensor] = []
-        for k in range(len(self.nets[0])):
-            out.append(torch.stack([net[k].weight.detach().T for net in self.nets]))
-            out.append(torch.stack([net[k].bias.detach()[None] for net in self.nets]))
-        return out

@@ -1,17 +1,10 @@
-"""One preallocated ring buffer of joint transitions (all pursuers of one environment step),
-and the window that turns single steps into n-step transitions.
+"""One preallocated ring buffer of joint transitions (all pursuers of one environment step).
 
 A transition holds (obs [n, obs_dim], action [n], reward [n], next_obs [n, obs_dim],
 terminated). ``terminated`` is true for success and collision only: the critic target masks the
 bootstrap there. A timeout is a truncation: it is stored with ``terminated = False`` and the
 episode's last observation (the env's ``info["final_obs"]``) as next_obs, so the target
 bootstraps from it. When full, the oldest transitions are overwritten.
-
-An m-step transition (:class:`NStepWindow`, ``n_step`` > 1, beyond the paper) holds the
-discounted reward sum r_t + gamma r_{t+1} + ... + gamma^(m-1) r_{t+m-1}, the observation m steps
-later as next_obs, and as ``term`` the value 1 - gamma^(m-1) (1 - terminated), so that the
-critic target's ``gamma (1 - term)`` is the bootstrap's discount gamma^m (0 when terminated).
-For m = 1 that is the plain transition, ``term`` = terminated, bit for bit.
 """
 
 from __future__ import annotations
@@ -122,61 +115,3 @@ class ReplayBuffer:
             store[:n] = state[name].to(self.device)
             store[n:] = 0.0
         self.pos, self.size, self.added = int(state["pos"]), n, int(state["added"])
-
-
-class NStepWindow:
-    """The last ``n_step`` steps of each of ``num_envs`` environments, emitted as m-step
-    transitions (m <= n_step; module docstring): each step leaves once n_step steps follow it,
-    or when its episode ends (then every pending step leaves, with m up to the episode's end).
-    A new window (a resumed run) starts empty: like the episodes in flight, the steps pending
-    in the interrupted process are dropped."""
-
-    def __init__(self, n_step: int, gamma: float, num_envs: int, n_agents: int, obs_dim: int
-                 ) -> None:
-        if n_step < 1:
-            raise ValueError(f"n_step={n_step} must be at least 1")
-        self.n_step, self.gamma = n_step, gamma
-        self.obs = np.zeros((num_envs, n_step, n_agents, obs_dim))
-        self.act = np.zeros((num_envs, n_step, n_agents))
-        self.rew = np.zeros((num_envs, n_step, n_agents))
-        self.count = np.zeros(num_envs, dtype=np.int64)  # pending steps per environment
-
-    def push(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
-             terminated: np.ndarray, truncated: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Add one vector step ([B, ...] each; ``next_obs`` the ended episodes' last observation
-        where an env reset) and return the transitions due, as (obs, act, rew, next_obs, term)
-        for :meth:`ReplayBuffer.add`, ordered by environment, then by step."""
-        envs = np.arange(len(self.count))
-        self.obs[envs, self.count], self.act[envs, self.count] = obs, act
-        self.rew[envs, self.count] = rew
-        self.count += 1
-        terminated = np.asarray(terminated, dtype=bool)
-        done = terminated | np.asarray(truncated, dtype=bool)
-        slots = np.arange(self.n_step)
-        due = (done[:, None] & (slots < self.count[:, None])) | (
-            (~done & (self.count == self.n_step))[:, None] & (slots == 0))
-        env, slot = np.nonzero(due)
-        steps = self.count[env] - slot  # m of each emitted transition
-        mask = np.where(terminated[env], 1.0, 1.0 - self.gamma ** (steps - 1.0))
-        out = (self.obs[env, slot], self.act[env, slot], self._sums()[env, slot],
-               np.asarray(next_obs)[env], mask)
-        self._advance(done)
-        return out
-
-    def _sums(self) -> np.ndarray:
-        """[B, n_step, agents]: each slot's discounted reward sum to the newest pending step
-        (slots past the count hold zeros)."""
-        sums = self.rew.copy()
-        for j in range(self.n_step - 2, -1, -1):
-            sums[:, j] += self.gamma * sums[:, j + 1]
-        return sums
-
-    def _advance(self, done: np.ndarray) -> None:
-        """Empty the windows of ended episodes; shift full ones by the step that left."""
-        full = ~done & (self.count == self.n_step)
-        for store in (self.obs, self.act, self.rew):
-            store[full] = np.roll(store[full], -1, axis=1)
-            store[full, -1] = 0.0
-            store[done] = 0.0
-        self.count[full] -= 1
-        self.count[done] = 0

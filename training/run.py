@@ -62,7 +62,7 @@ from training.evaluate import actor_policy
 from training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader, set_lr_factor
 from training.plots import plot_curves
 from training.priors import actor_prior
-from training.replay import NStepWindow, ReplayBuffer
+from training.replay import ReplayBuffer
 
 Config = str | Path | dict | tuple[TaskConfig, TrainConfig]
 RESUMABLE = ("episodes", "device")  # train fields a resume may change
@@ -105,18 +105,16 @@ def shaped_reward(rew: np.ndarray, act: np.ndarray, obs: np.ndarray, turn_penalt
 
 def store_transitions(
     buffer: ReplayBuffer,
-    window: NStepWindow,
     obs: np.ndarray,
     act: np.ndarray,
     rew: np.ndarray,
     terminated: np.ndarray,
-    truncated: np.ndarray,
     info: dict[str, Any],
 ) -> None:
-    """Store one vector step through the n-step window: next_obs is ``info["final_obs"]`` (the
-    ended episode's last observation where an env was auto-reset), and only termination
-    (success, collision) masks the bootstrap; a truncated (timeout) transition bootstraps."""
-    buffer.add(*window.push(obs, act, rew, info["final_obs"], terminated, truncated))
+    """Store one vector step: next_obs is ``info["final_obs"]`` (the ended episode's last
+    observation where an env was auto-reset), and only termination (success, collision) masks
+    the bootstrap; a truncated (timeout) transition is stored unmasked: it bootstraps."""
+    buffer.add(obs, act, rew, info["final_obs"], terminated)
 
 
 def training_env_fn(cfg: TrainConfig) -> Callable[[TaskConfig, int, int], Any]:
@@ -154,7 +152,6 @@ class Run:
     next_eval: int  # episode of the next evaluation
     next_ckpt: int  # episode of the next checkpoint
     t_start: float  # time.perf_counter() when this process started training
-    window: NStepWindow  # steps waiting for their n-step sums (none stay when n_step = 1)
     credit: float = 0.0  # gradient steps owed (updates_per_step per transition)
     pick_due: bool = False  # DAO, dao_leader_pick = "evaluated": a leader pick is owed
     final_eval: dict[str, Any] | None = None  # the last evaluation's metrics row
@@ -261,9 +258,7 @@ def record_step(run: Run, obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray
     st, cfg, n = run.state, run.cfg, run.task.n_pursuers
     if cfg.turn_penalty:
         rew = shaped_reward(rew, act, obs, cfg.turn_penalty)
-    if cfg.reward_scale != 1.0:  # what the critics learn on; the episode returns stay the task's
-        rew = rew * cfg.reward_scale
-    store_transitions(st.buffer, run.window, obs, act, rew, terminated, truncated, info)
+    store_transitions(st.buffer, obs, act, rew, terminated, info)
     st.env_steps += cfg.num_envs
     for b in np.flatnonzero(terminated | truncated):
         if st.episode >= cfg.episodes:  # episodes ending beyond the total are not counted
@@ -606,7 +601,6 @@ def open_run(config: Config | None, out_dir: str | Path | None, seed: int,
         next_eval=(episode // cfg.eval_every + 1) * cfg.eval_every,
         next_ckpt=(episode // cfg.checkpoint_every + 1) * cfg.checkpoint_every,
         t_start=time.perf_counter(),
-        window=NStepWindow(cfg.n_step, cfg.gamma, cfg.num_envs, n, task.obs_dim),
         best_eval=best_eval)
 
 

@@ -17,8 +17,9 @@ from typing import Any
 
 import torch
 
+from mamtp.bench.loop_matd3 import LoopMATD3
 from training.config import TrainConfig, load_config
-from training.matd3 import MATD3, LoopMATD3, StackedMATD3, actor_prior_skip
+from training.matd3 import MATD3, StackedMATD3, actor_prior_skip
 from training.replay import Batch
 
 SHIPPED_CONFIG = Path(str(resources.files("mamtp_configs") / "train" / "3v3_dao_matd3_pn.toml"))

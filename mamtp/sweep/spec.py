@@ -69,7 +69,7 @@ from mamtp.sweep.ppo import PPO_FIELDS, PPO_TABLE, PPOConfig
 from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.sim3d.sensors import SensorPreset
 from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
-from training.config import TRAIN_FIELDS, TrainConfig, load_config
+from training.config import TRAIN_FIELDS, TrainConfig, drop_removed_options, load_config
 
 
 class SweepError(ConfigError):
@@ -497,8 +497,12 @@ def _cell_changes(before: Mapping[str, Any], cell: Cell) -> list[str]:
                if before.get(key, default) != now.get(key, default)]
     tables = ("task", "train") if cell.learner is Learner.MATD3 else ("task", "ppo")
     for table in tables:
-        # a field added since the sweep was written counts as its default
-        old_t, new_t = {**_table_defaults(table), **before.get(table, {})}, now[table]
+        # a field added since the sweep was written counts as its default; one removed since
+        # (training.config.REMOVED_OPTIONS) is dropped at its off value, refused at another
+        recorded = dict(before.get(table, {}))
+        if table == "train":
+            recorded = drop_removed_options(recorded, source=f"cell {cell.id}")
+        old_t, new_t = {**_table_defaults(table), **recorded}, now[table]
         changes += [f"cell {cell.id}: {table}.{key}: {old_t.get(key)!r} -> {new_t.get(key)!r}"
                     for key in sorted(set(old_t) | set(new_t)) if old_t.get(key) != new_t.get(key)]
     return changes

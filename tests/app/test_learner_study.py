@@ -57,17 +57,17 @@ def test_a_tiny_study_end_to_end_and_rerun(tmp_path: Path, capsys: pytest.Captur
     cfg.write_text(TOML)
     out = tmp_path / "study"
     argv = [str(cfg), "--out", str(out), "--seeds", "3,4", "--eval-episodes", "6",
-            "--set", "train.reward_scale=0.01", "--leaders"]
+            "--set", "train.critic_grad_clip=5.0", "--leaders"]
     learner.main(argv)
     summary = json.loads((out / "summary.json").read_text())
     own = summary["per_seed"][0]["leaders"]["own"]  # MATD3: every pursuer its own actor too
     assert set(own) == {"report", "report_steps", "pick_100", "pick_100_steps", "pick_500",
                         "pick_500_steps"}
     assert [r["seed"] for r in summary["per_seed"]] == [3, 4]
-    assert summary["sets"] == ["train.reward_scale=0.01"] and summary["eval_episodes"] == 6
+    assert summary["sets"] == ["train.critic_grad_clip=5.0"] and summary["eval_episodes"] == 6
     for key in ("final_success_mean", "max_gap", "band_std_mean", "band_std_max"):
         assert key in summary
-    assert "reward_scale = 0.01" in (out / "seed3" / "config.toml").read_text()
+    assert "critic_grad_clip = 5.0" in (out / "seed3" / "config.toml").read_text()
     import imageio.v3 as iio
 
     band = iio.imread(out / "band.png")  # the seeds' curves: a drawn PNG, not a blank one
@@ -81,7 +81,7 @@ def test_a_set_without_its_table_is_refused(tmp_path: Path) -> None:
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TOML)
     with pytest.raises(SystemExit, match="task.FIELD=VALUE or train.FIELD=VALUE"):
-        learner.configured(str(cfg), ["reward_scale=0.01"], None)
+        learner.configured(str(cfg), ["critic_grad_clip=5.0"], None)
 
 
 @pytest.mark.slow

@@ -137,6 +137,24 @@ def test_a_field_added_since_a_cell_was_recorded_is_a_change_only_off_its_defaul
         f"cell {cid}: task.observe_rates: False -> True" for cid in shipped]
 
 
+
+def test_a_cell_recorded_with_a_since_removed_option_off_is_unchanged_and_on_is_refused():
+    """The committed sweep.toml files (results/experiments/sweeps) hold the options retired
+    since (training.config.REMOVED_OPTIONS) at their off values: those cells are unchanged; a
+    cell that had one on is refused in one line naming the option's last commit."""
+    from training.config import REMOVED_OPTIONS, TrainConfigError
+
+    old = sweep_of().to_dict()
+    for cell in old["resolved"]:
+        cell["train"].update({key: removed.off for key, removed in REMOVED_OPTIONS.items()})
+    assert changed_cells(old, sweep_of()) == []
+    old["resolved"][0]["train"]["n_step"] = 3
+    with pytest.raises(TrainConfigError) as err:
+        changed_cells(old, sweep_of())
+    message = str(err.value)
+    assert "n_step=3" in message and REMOVED_OPTIONS["n_step"].commit in message
+    assert "\n" not in message
+
 @pytest.mark.slow
 def test_a_finished_run_is_not_trained_again(tmp_path, monkeypatch):
     unit = units_of(sweep_of(), tmp_path)[0]

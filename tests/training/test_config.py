@@ -35,7 +35,13 @@ from training.config import (
 ROOT = Path(__file__).resolve().parents[2]
 INT_FIELDS = sorted(n for n, k in TRAIN_TABLE.kinds.items() if k.base is int)
 FLOAT_FIELDS = sorted(n for n, k in TRAIN_TABLE.kinds.items() if k.base is float)
-OFF_TOML = {"pursuit_prior": "false", "train_speeds": "[]"}  # the removed options, off, in TOML
+# the removed options, off and on, as TOML values
+OFF_TOML = {"pursuit_prior": "false", "train_speeds": "[]", "n_step": "1",
+            "critic_layer_norm": "false", "shared_actor": "false", "actor_others": '"batch"',
+            "reward_scale": "1.0"}
+ON_TOML = {"pursuit_prior": "true", "train_speeds": "[0.8, 1.0]", "n_step": "3",
+           "critic_layer_norm": "true", "shared_actor": "true", "actor_others": '"current"',
+           "reward_scale": "0.01"}
 
 
 def _one_line(exc: pytest.ExceptionInfo) -> str:
@@ -183,14 +189,39 @@ def test_the_table_builds_checks_and_writes_plain_values() -> None:
 
 
 # ---- removed options ----
+def test_the_removed_options_toml_values_are_their_off_values() -> None:
+    assert set(OFF_TOML) == set(ON_TOML) == set(REMOVED_OPTIONS)
+    for key, removed in REMOVED_OPTIONS.items():
+        assert tomllib.loads(f"v = {OFF_TOML[key]}")["v"] == removed.off
+        assert tomllib.loads(f"v = {ON_TOML[key]}")["v"] != removed.off
+    # the five learner options tried and not kept were last in 977c9c0
+    assert {k for k, r in REMOVED_OPTIONS.items() if r.commit == "977c9c0"} == {
+        "n_step", "critic_layer_norm", "shared_actor", "actor_others", "reward_scale"}
+
+
+@pytest.mark.parametrize("value", ["off", "on"])
 @pytest.mark.parametrize("key", sorted(REMOVED_OPTIONS))
-def test_a_config_that_sets_a_removed_option_is_refused(key: str, tmp_path: Path) -> None:
+def test_a_config_that_sets_a_removed_option_is_refused(key: str, value: str,
+                                                        tmp_path: Path) -> None:
+    """Off or on: a config a person writes may not name it; the line names its last commit."""
     assert key not in TRAIN_FIELDS
     path = tmp_path / "c.toml"
-    path.write_text(f"[task]\nn_pursuers = 3\n[train]\n{key} = {OFF_TOML[key]}\n")
+    toml = (OFF_TOML if value == "off" else ON_TOML)[key]
+    path.write_text(f"[task]\nn_pursuers = 3\n[train]\n{key} = {toml}\n")
+    commit = REMOVED_OPTIONS[key].commit
     with pytest.raises(TrainConfigError) as exc:
         load_config(path)
-    assert f"unknown train key {key!r}" in _one_line(exc)
+    assert _one_line(exc) == (
+        f"{path}: unknown train key {key!r}: the option was removed after its trial; commit "
+        f"{commit} is the last to have it (git checkout {commit} reruns this config)")
+    with pytest.raises(TrainConfigError, match=f"unknown train key {key!r}: .* commit {commit}"):
+        TrainConfig().replace(**{key: tomllib.loads(f"v = {toml}")["v"]})
+
+
+def _with_removed_options(text: str, values: dict[str, str]) -> str:
+    """A run config.toml's text with the removed options not in it added at ``values``."""
+    missing = "".join(f"{k} = {v}\n" for k, v in values.items() if f"\n{k} = " not in text)
+    return text.replace("[train]\n", "[train]\n" + missing)
 
 
 def test_an_old_run_config_with_the_removed_options_off_still_reads(tmp_path: Path) -> None:
@@ -202,14 +233,29 @@ def test_an_old_run_config_with_the_removed_options_off_still_reads(tmp_path: Pa
     assert task.observe_rates and cfg.pn_prior
     with pytest.raises(TrainConfigError, match="unknown train key 'pursuit_prior'"):
         load_config(shipped)  # only the run reader drops them
-    for key, on in (("pursuit_prior", "true"), ("train_speeds", "[0.8, 1.0]")):
-        old = tmp_path / f"{key}.toml"
-        old.write_text(text.replace(f"{key} = {OFF_TOML[key]}", f"{key} = {on}"))
+    old = tmp_path / "config.toml"
+    old.write_text(_with_removed_options(text, OFF_TOML))  # every removed option, off
+    assert set(REMOVED_OPTIONS) <= set(tomllib.loads(old.read_text())["train"])
+    assert read_run_config(old) == (task, cfg)
+    for key, removed in REMOVED_OPTIONS.items():
+        on = tmp_path / f"{key}.toml"
+        on.write_text(old.read_text().replace(f"\n{key} = {OFF_TOML[key]}\n",
+                                              f"\n{key} = {ON_TOML[key]}\n"))
         with pytest.raises(TrainConfigError) as exc:
-            read_run_config(old)
-        assert _one_line(exc).startswith(f"train field {key}=") and "removed" in _one_line(exc)
-    assert drop_removed_options({"pursuit_prior": False, "train_speeds": [], "episodes": 3}) == {
-        "episodes": 3}
+            read_run_config(on)
+        line = _one_line(exc)
+        assert line.startswith(f"train field {key}=") and "removed" in line
+        assert f"commit {removed.commit} is the last to have it" in line
+    assert drop_removed_options({"pursuit_prior": False, "train_speeds": [], "n_step": 1,
+                                 "reward_scale": 1.0, "episodes": 3}) == {"episodes": 3}
+
+
+def test_the_shipped_fast_run_with_reward_scale_off_still_reads() -> None:
+    """training/shipped/fast was written while reward_scale existed (at 1.0)."""
+    path = ROOT / "training" / "shipped" / "fast" / "config.toml"
+    assert "reward_scale = 1.0" in path.read_text()
+    task, cfg = read_run_config(path)
+    assert "reward_scale" not in cfg.to_dict() and task.n_pursuers >= 1
 
 
 @pytest.mark.slow
@@ -224,9 +270,8 @@ def test_an_old_run_folder_resumes(tmp_path: Path) -> None:
     run = tmp_path / "run"
     train((task, cfg), run, seed=0, episodes=4, progress=False)
     config = run / "config.toml"
-    config.write_text(config.read_text().replace("[train]\n", "[train]\npursuit_prior = false\n"
-                                                 "train_speeds = []\n"))
-    assert "pursuit_prior" in tomllib.loads(config.read_text())["train"]
+    config.write_text(_with_removed_options(config.read_text(), OFF_TOML))
+    assert set(REMOVED_OPTIONS) <= set(tomllib.loads(config.read_text())["train"])
     summary = train(None, resume=run, episodes=8, progress=False)
     assert summary["episodes"] >= 8
 

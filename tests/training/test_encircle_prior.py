@@ -13,11 +13,12 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mamtp.bench.loop_matd3 import LoopMATD3
 from mamtp_mj.evaluation.scripted import encircle_policy
 from mamtp_mj.task import TaskConfig
 from training.checkpoint import policy_payload, read_policy, save_atomic
 from training.config import TrainConfig, TrainConfigError
-from training.matd3 import MATD3, LoopMATD3, StackedMATD3
+from training.matd3 import MATD3, StackedMATD3
 from training.priors import PRIOR_CLIP, actor_prior, prior_from_file
 from training.replay import Batch
 

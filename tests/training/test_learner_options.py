@@ -1,5 +1,5 @@
 """The learner-only options of docs/training.md, "Learning that holds": critic gradient
-clipping per network, the critics' reward scale, the learning-rate schedule."""
+clipping per network, the learning-rate schedule, weight averaging and the final leader."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from hypothesis import example, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mamtp_mj.task import TaskConfig
@@ -41,35 +41,11 @@ def test_per_group_clipping_equals_torch_clipping_each_network_alone(
         assert float(norm) <= max_norm * (1 + 1e-5)
 
 
-@pytest.mark.parametrize(("field", "value"), [("reward_scale", 0.0), ("reward_scale", -1.0),
-                                               ("critic_grad_clip", -0.1)])
+@pytest.mark.parametrize(("field", "value"), [("critic_grad_clip", -0.1)])
 def test_bad_learner_options_are_refused_in_one_line(field: str, value: float) -> None:
     with pytest.raises(TrainConfigError) as err:
         TrainConfig(**{field: value})
     assert field in str(err.value) and "\n" not in str(err.value)
-
-
-def test_reward_scale_changes_what_the_critics_see_not_the_returns(tmp_path: Path) -> None:
-    import numpy as np
-
-    from training.run import collect, training_env_fn
-
-    task = TaskConfig(n_pursuers=2, n_evaders=2)
-    rows = {}
-    for scale in (1.0, 0.01):
-        cfg = TrainConfig(episodes=4, num_envs=4, warmup_steps=10_000, batch_size=8,
-                          reward_scale=scale)
-        run = open_run((task, cfg), tmp_path / f"s{scale}", 0, None, None, None, None)
-        env = training_env_fn(cfg)(task, cfg.num_envs, 5)
-        obs = env.reset()
-        for _ in range(60):
-            obs = collect(run, env, obs)
-        rows[scale] = (run.state.buffer.rew[: run.state.buffer.size].numpy().copy(),
-                       list(run.state.recent_returns))
-    np.testing.assert_allclose(rows[0.01][0], rows[1.0][0] * 0.01, rtol=1e-6)
-    assert len(rows[1.0][1]) == len(rows[0.01][1])
-    for a, b in zip(rows[1.0][1], rows[0.01][1], strict=True):
-        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("value", [1.0, -0.1, 1.5])
@@ -293,16 +269,13 @@ def test_dao_leader_pick_is_refused_for_matd3_in_one_line() -> None:
 @settings(max_examples=20, deadline=None)
 @given(groups=st.integers(1, 4), seed=st.integers(0, 1000),
        hidden=st.lists(st.integers(2, 9), min_size=1, max_size=3))
-@example(groups=4, seed=2, hidden=[2])  # two nearly equal units: failed in float32
-def test_a_layer_normed_stacked_mlp_is_torchs_mlp_with_layer_norm(groups: int, seed: int,
-                                                                  hidden: list[int]) -> None:
+def test_a_stacked_mlp_is_torchs_mlp_per_group(groups: int, seed: int, hidden: list[int]
+                                                ) -> None:
     gen = torch.Generator().manual_seed(seed)
-    net = StackedMLP(groups, [5, *hidden, 1], generator=gen, layer_norm=True).double()
-    # float64: where a layer's few units nearly agree, the norm divides by a small std and
-    # float32 rounding differences between the two computations grow past any tight tolerance
+    net = StackedMLP(groups, [5, *hidden, 1], generator=gen).double()
     x = torch.randn(groups, 7, 5, generator=gen, dtype=torch.float64) * 3
     got = net(x)
-    for g in range(groups):  # oracle: torch's Linear, LayerNorm (no affine), ReLU layers
+    for g in range(groups):  # oracle: torch's Linear and ReLU layers
         layers: list[torch.nn.Module] = []
         for k, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
             lin = torch.nn.Linear(w.shape[1], w.shape[2], dtype=torch.float64)
@@ -311,19 +284,9 @@ def test_a_layer_normed_stacked_mlp_is_torchs_mlp_with_layer_norm(groups: int, s
                 lin.bias.copy_(b[g, 0])
             layers.append(lin)
             if k < len(net.weights) - 1:
-                layers += [torch.nn.LayerNorm(w.shape[2], elementwise_affine=False),
-                           torch.nn.ReLU()]
+                layers.append(torch.nn.ReLU())
         torch.testing.assert_close(got[g], torch.nn.Sequential(*layers)(x[g]),
                                    rtol=1e-9, atol=1e-12)
-
-
-def test_critic_layer_norm_normalises_the_critics_only() -> None:
-    cfg = TrainConfig(hidden=(8, 8), critic_layer_norm=True)
-    agent = MATD3(3, 6, cfg, seed=0)
-    assert agent.critic.layer_norm and agent.critic_target.layer_norm
-    assert not agent.actor.layer_norm and not agent.actor_target.layer_norm
-    assert set(agent.critic.state_dict()) == set(MATD3(3, 6, TrainConfig(hidden=(8, 8)),
-                                                       seed=0).critic.state_dict())
 
 
 @pytest.mark.parametrize(("episode", "average_last", "expected"), [

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from training.config import TrainConfig
 from training.matd3 import MATD3, td_target
-from training.replay import Batch, NStepWindow, ReplayBuffer
+from training.replay import Batch, ReplayBuffer
 from training.run import store_transitions
 
 
@@ -96,10 +96,9 @@ def test_collected_truncation_bootstraps_and_termination_does_not() -> None:
     final = np.full((3, n, d), 9.0, np.float32)  # the ended episodes' last observations
     terminated = np.array([False, True, False])  # env 0 runs on, 1 terminates, 2 times out
     rew = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]], np.float32)
-    buf = ReplayBuffer(8, n, d)
-    truncated = np.array([False, False, True])
-    store_transitions(buf, NStepWindow(1, cfg.gamma, 3, n, d), obs, np.zeros((3, n), np.float32),
-                      rew, terminated, truncated, {"final_obs": final})
+    buf = ReplayBuffer(8, n, d)  # env 2's timeout is a truncation: not terminated
+    store_transitions(buf, obs, np.zeros((3, n), np.float32), rew, terminated,
+                      {"final_obs": final})
     assert buf.term[:3].tolist() == [0.0, 1.0, 0.0]
     assert torch.equal(buf.next_obs[:3], torch.from_numpy(final))
     batch = Batch(buf.obs[:3], buf.act[:3], buf.rew[:3], buf.next_obs[:3], buf.term[:3])

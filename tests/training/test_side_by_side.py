@@ -76,18 +76,13 @@ def _assert_equal_tree(a: Any, b: Any, where: str, exact: bool = True) -> None:
 
 
 # ---- the stacked learner ----
-@pytest.mark.parametrize(("skip", "bound", "clip", "norm", "others"),
-                         [(None, 0.0, 0.0, False, "batch"),
-                          ((7, 2.0, 9, 5.0), 0.25, 0.0, False, "batch"),
-                          (None, 0.0, 0.5, False, "batch"), (None, 0.0, 0.0, True, "batch"),
-                          (None, 0.0, 0.0, False, "current")])
+@pytest.mark.parametrize(("skip", "bound", "clip"),
+                         [(None, 0.0, 0.0), ((7, 2.0, 9, 5.0), 0.25, 0.0), (None, 0.0, 0.5)])
 def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: float,
-                                                              clip: float, norm: bool,
-                                                              others: str) -> None:
+                                                              clip: float) -> None:
     n, d, k = 3, 12, 3
     cfg = TrainConfig(algo="matd3", hidden=(32, 16), batch_size=64, policy_delay=2, tau=0.1,
-                      residual_bound=bound, pn_prior=bound > 0, critic_grad_clip=clip,
-                      critic_layer_norm=norm, actor_others=others)
+                      residual_bound=bound, pn_prior=bound > 0, critic_grad_clip=clip)
     alone = [MATD3(n, d, cfg, seed=s, actor_skip=skip) for s in range(k)]
     gen = torch.Generator().manual_seed(0)
     for agent in alone:  # stacked with Adam moments already there
@@ -112,8 +107,7 @@ def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: 
 @pytest.mark.slow
 @pytest.mark.parametrize(("algo", "schedule", "extra"), [
     ("matd3", "constant", {}), ("dao-matd3", "constant", {}), ("matd3", "linear", {}),
-    ("dao-matd3", "constant", {"dao_leader_pick": "evaluated"}),
-    ("matd3", "constant", {"shared_actor": True}), ("dao-matd3", "constant", {"n_step": 3})])
+    ("dao-matd3", "constant", {"dao_leader_pick": "evaluated"})])
 def test_seeds_side_by_side_give_the_runs_they_give_alone(tmp_path: Path, algo: str,
                                                           schedule: str, extra: dict) -> None:
     # pursuer-pursuer collisions judged at 0.7 m: episodes end early and unevenly, so the three

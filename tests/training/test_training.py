@@ -10,11 +10,12 @@ import pytest
 import torch
 from learner_batches import random_batch
 
+from mamtp.bench.loop_matd3 import LoopMATD3
 from mamtp_mj.task import TaskConfig
 from training.checkpoint import save_atomic
 from training.config import TrainConfig, load_config, read_run_config, train_from_dict
 from training.evaluate import load_policy
-from training.matd3 import MATD3, LoopMATD3, pick_leader
+from training.matd3 import MATD3, pick_leader
 from training.replay import Batch
 from training.run import train
 
@@ -27,26 +28,28 @@ TINY = TrainConfig(
 
 
 # ---- batched networks == a per-agent loop ----
-@pytest.mark.parametrize(("n", "skip", "bound", "norm", "others"), [
-    (1, None, 0.0, False, "batch"), (3, None, 0.0, False, "batch"),
-    (3, (7, 10.0), 0.0, False, "batch"), (3, (7, 2.0, 9, 5.0), 0.5, False, "batch"),
-    (3, None, 0.0, True, "batch"), (1, None, 0.0, False, "current"),
-    (3, None, 0.0, False, "current")])
+@pytest.mark.parametrize(("n", "skip", "bound", "clip"), [
+    (1, None, 0.0, 0.0), (3, None, 0.0, 0.0), (3, (7, 10.0), 0.0, 0.0),
+    (3, (7, 2.0, 9, 5.0), 0.5, 0.0), (1, None, 0.0, 0.5), (3, None, 0.0, 0.5)])
 def test_batched_update_equals_per_agent_loop(n: int, skip: tuple[float, ...] | None,
-                                              bound: float, norm: bool, others: str) -> None:
+                                              bound: float, clip: float) -> None:
     d = 8 + 2 * (n - 1)
     cfg = TrainConfig(algo="matd3", hidden=(16, 8), batch_size=64, policy_delay=2, tau=0.1,
-                      residual_bound=bound, pn_prior=bound > 0, critic_layer_norm=norm,
-                      actor_others=others)
+                      residual_bound=bound, pn_prior=bound > 0, critic_grad_clip=clip)
     batched = MATD3(n, d, cfg, seed=4, actor_skip=skip)
     loop = LoopMATD3(batched)
+    free = MATD3(n, d, cfg.replace(critic_grad_clip=0.0), seed=4, actor_skip=skip)
     gen = torch.Generator().manual_seed(0)
     for _ in range(4):  # two critic-only and two critic + actor + target steps
         batch, noise = random_batch(gen, 64, n, d), batched.smoothing_noise(64)
         a, b = batched.update(batch, noise), loop.update(batch, noise)
+        free.update(batch, noise)
         assert a.keys() == b.keys()
         for key in a:
             assert a[key] == pytest.approx(b[key], rel=1e-5, abs=1e-5)
+    # with a clip, it binds: unclipped, the same steps end elsewhere
+    clipped_away = not torch.allclose(free.critic.weights[0], batched.critic.weights[0], atol=1e-4)
+    assert clipped_away == bool(clip)
     for mine, ref in ((batched.actor, loop.actor), (batched.critic, loop.critic),
                       (batched.actor_target, loop.actor_target),
                       (batched.critic_target, loop.critic_target)):
