@@ -1,8 +1,10 @@
 """Training configuration: one frozen dataclass holding every MATD3 / DAO-MATD3 hyperparameter.
 
 A training TOML file has a ``[task]`` table (the task's fields, ``mamtp_mj.task``) and a
-``[train]`` table (the fields of :class:`TrainConfig`); any other key is refused with a one-line
-error. ``replay_size`` left out (or 0) resolves to the paper's value: 1e5, 2e5 when n > 6.
+``[train]`` table (the fields of :class:`TrainConfig`), and may name a ``base``: another training
+TOML, by a path relative to the file, whose tables it changes (:func:`read_tables`: a variant
+holds only what it changes). Any other key is refused with a one-line error.
+``replay_size`` left out (or 0) resolves to the paper's value: 1e5, 2e5 when n > 6.
 The checks are the task's (:class:`mamtp_mj.config.Table`): the same types, the same one-line
 errors. ``algo`` is a :class:`Algo` (a plain string in TOML).
 
@@ -16,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -24,7 +26,8 @@ from typing import Any, NamedTuple
 
 from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.evaluation.scripted import PN_GAIN, PN_PURSUIT_GAIN
-from mamtp_mj.task import LARGE_TEAM, TaskConfig, task_from_dict
+from mamtp_mj.task import FIELD_NAMES as TASK_FIELDS
+from mamtp_mj.task import LARGE_TEAM, TASK_TABLE, TaskConfig, task_from_dict
 
 
 class Algo(StrEnum):
@@ -266,12 +269,20 @@ def _validate(c: TrainConfig) -> None:
 def train_from_dict(data: Mapping[str, Any], source: str = "train") -> TrainConfig:
     """Build a :class:`TrainConfig` from a mapping, refusing unknown keys and the
     :data:`REMOVED_OPTIONS` (one-line error; a removed one names its last commit)."""
-    for key in sorted(set(data) & set(REMOVED_OPTIONS)):
-        commit = REMOVED_OPTIONS[key].commit
-        raise TrainConfigError(f"{source}: unknown train key {key!r}: the option was removed "
-                               f"after its trial; commit {commit} is the last to have it "
-                               f"(git checkout {commit} reruns this config)")
+    _check_train_keys(data, source)
     return TRAIN_TABLE.from_dict(data, source)
+
+
+def _check_train_keys(data: Mapping[str, Any], source: str) -> None:
+    """Refuse a ``[train]`` key that is not a field (one line; a removed option's names the last
+    commit that had it)."""
+    for key in sorted(set(data) - set(TRAIN_FIELDS)):
+        if key in REMOVED_OPTIONS:
+            commit = REMOVED_OPTIONS[key].commit
+            raise TrainConfigError(f"{source}: unknown train key {key!r}: the option was removed "
+                                   f"after its trial; commit {commit} is the last to have it "
+                                   f"(git checkout {commit} reruns this config)")
+        raise TRAIN_TABLE.unknown_key_error(key, source)
 
 
 def drop_removed_options(train: Mapping[str, Any], source: str = "train") -> dict[str, Any]:
@@ -288,8 +299,32 @@ def drop_removed_options(train: Mapping[str, Any], source: str = "train") -> dic
     return out
 
 
+TABLES = ("task", "train")  # a training TOML's tables; besides them it may name a ``base``
+
+
+def merge_tables(lower: Mapping[str, Mapping[str, Any]], upper: Mapping[str, Mapping[str, Any]],
+                 names: Sequence[str] = TABLES) -> dict[str, dict[str, Any]]:
+    """The tables ``names``, each ``upper``'s keys over ``lower``'s (a key that ``upper`` sets
+    replaces ``lower``'s value; the rest are ``lower``'s): a base under the file naming it."""
+    return {name: {**lower.get(name, {}), **upper.get(name, {})} for name in names}
+
+
+# Training configs removed as history only (no shipped file or committed result names them; the
+# docs' trial log does), each with the last commit that had it.
+REMOVED_CONFIGS: dict[str, str] = {
+    "3v3_dao_matd3_margin.toml": TRIED_COMMIT,
+    "3v3_dao_matd3_smooth.toml": TRIED_COMMIT,
+    "3v3_dao_matd3_lagged.toml": TRIED_COMMIT,
+}
+
+
 def _read_toml(source: str | Path) -> dict[str, Any]:
     path = Path(source)
+    if not path.is_file() and path.name in REMOVED_CONFIGS:
+        commit = REMOVED_CONFIGS[path.name]
+        raise TrainConfigError(f"training config {str(source)!r} does not exist: it was removed "
+                               f"as history; commit {commit} is the last to have it (git show "
+                               f"{commit}:configs/train/{path.name})")
     if not path.is_file():
         raise TrainConfigError(f"training config {str(source)!r} does not exist")
     try:
@@ -298,8 +333,46 @@ def _read_toml(source: str | Path) -> dict[str, Any]:
         raise TrainConfigError(f"{path}: not valid TOML: {exc}") from None
 
 
+def _check_keys(raw: Mapping[str, Any], name: str) -> None:
+    """Refuse, in one line naming the file ``name``, a key a training TOML does not hold."""
+    unknown = sorted(set(raw) - {"base", *TABLES})
+    if unknown:
+        raise TrainConfigError(f"{name}: unknown top-level key {unknown[0]!r}; a training config "
+                               "has only a base and [task] and [train] tables")
+    for table in TABLES:
+        if not isinstance(raw.get(table, {}), Mapping):
+            raise TrainConfigError(f"{name}: {table} must be a table ([{table}])")
+    for key in sorted(set(raw.get("task", {})) - set(TASK_FIELDS)):
+        raise TASK_TABLE.unknown_key_error(key, name)
+    _check_train_keys(raw.get("train", {}), name)
+
+
+def read_tables(source: str | Path, _below: tuple[Path, ...] = ()) -> dict[str, dict[str, Any]]:
+    """The ``[task]`` and ``[train]`` tables of the training TOML ``source`` over those of its
+    ``base`` (a training TOML named by a path relative to the file; its own base under it, and
+    so on). One-line errors naming the file: a missing base, a base cycle, an unknown key."""
+    path = Path(source)
+    raw = _read_toml(path)
+    _check_keys(raw, str(source))
+    own = {name: dict(raw.get(name, {})) for name in TABLES}
+    if "base" not in raw:
+        return own
+    base = raw["base"]
+    if not isinstance(base, str) or not base.endswith(".toml"):
+        raise TrainConfigError(f"{source}: base={base!r} is not allowed: the path of a training "
+                               "TOML, relative to this file")
+    chain = (*_below, path.resolve())
+    target = path.parent / base
+    if target.resolve() in chain:
+        names = [p.name for p in chain[chain.index(target.resolve()):]]
+        raise TrainConfigError(f"{source}: base cycle: {' -> '.join([*names, target.name])}")
+    if not target.is_file():
+        raise TrainConfigError(f"{source}: base {base!r} does not exist (no file {target})")
+    return merge_tables(read_tables(target, chain), own)
+
+
 def _from_tables(raw: Mapping[str, Any], name: str) -> tuple[TaskConfig, TrainConfig]:
-    unknown = sorted(set(raw) - {"task", "train"})
+    unknown = sorted(set(raw) - set(TABLES))
     if unknown:
         raise TrainConfigError(
             f"{name}: unknown top-level key {unknown[0]!r}; "
@@ -311,10 +384,11 @@ def _from_tables(raw: Mapping[str, Any], name: str) -> tuple[TaskConfig, TrainCo
 
 
 def load_config(source: str | Path | dict[str, Any]) -> tuple[TaskConfig, TrainConfig]:
-    """(task, resolved train config) of a training TOML file or an already-parsed dict."""
+    """(task, resolved train config) of a training TOML file (over its ``base``,
+    :func:`read_tables`) or of already-merged ``[task]`` and ``[train]`` tables."""
     if isinstance(source, dict):
         return _from_tables(source, "config")
-    return _from_tables(_read_toml(source), str(source))
+    return _from_tables(read_tables(source), str(source))
 
 
 def read_run_config(path: str | Path) -> tuple[TaskConfig, TrainConfig]:

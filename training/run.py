@@ -23,7 +23,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
@@ -57,6 +56,7 @@ from training.config import (
     config_to_toml,
     load_config,
     read_run_config,
+    read_tables,
 )
 from training.evaluate import actor_policy
 from training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader, set_lr_factor
@@ -619,7 +619,7 @@ def resolve_config(config: Config | None, task_overrides: Mapping[str, Any] | No
     if not task_overrides:
         return load_config(config)
     load_config(config)  # the file's own errors first
-    raw = config if isinstance(config, dict) else tomllib.loads(Path(config).read_text())
+    raw = config if isinstance(config, dict) else read_tables(config)
     task = task_from_dict({**dict(raw.get("task", {})), **task_overrides},
                           source="task overrides")
     _, cfg = load_config({**raw, "task": task.to_dict(explicit_only=True)})

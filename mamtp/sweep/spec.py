@@ -69,7 +69,15 @@ from mamtp.sweep.ppo import PPO_FIELDS, PPO_TABLE, PPOConfig
 from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.sim3d.sensors import SensorPreset
 from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
-from training.config import TRAIN_FIELDS, TrainConfig, drop_removed_options, load_config
+from training.config import (
+    TRAIN_FIELDS,
+    TrainConfig,
+    TrainConfigError,
+    drop_removed_options,
+    load_config,
+    merge_tables,
+    read_tables,
+)
 
 
 class SweepError(ConfigError):
@@ -328,12 +336,9 @@ def read_base(name: str) -> dict[str, dict[str, Any]]:
         raise SweepError(f"sweep base {name!r} does not exist: give a training TOML, e.g. "
                          "configs/train/3v3_matd3.toml")
     try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"sweep base {name!r} is not valid TOML: {exc}") from None
-    if set(raw) - {"task", "train"}:
-        raise SweepError(f"sweep base {name!r}: a training TOML holds only [task] and [train]")
-    return {"task": dict(raw.get("task", {})), "train": dict(raw.get("train", {}))}
+        return read_tables(path)  # over its own base, as training reads it
+    except TrainConfigError as exc:
+        raise SweepError(f"sweep base {name!r}: {exc}") from None
 
 
 def _resolve(cid: str, fields: dict[str, Any], tables: Mapping[str, dict[str, Any]],
@@ -396,7 +401,7 @@ def _series_cells(series: list[Series], combos: list[dict[str, Any]],
     cells = []
     for s in series:
         base = bases[s.base or settings.base]
-        merged = {name: {**base.get(name, {}), **tables[name]} for name in BASE_TABLES}
+        merged = merge_tables(base, tables, BASE_TABLES)
         for f in combos:
             cid = s.name if not f else f"{s.name},{cell_id(f)}"
             cells.append(_resolve(cid, {**s.fields, **f}, merged, s))
@@ -427,7 +432,7 @@ def build_sweep(raw: Mapping[str, Any], seeds: Sequence[int] | None = None,
     combos = [{f: v for key, v in zip(grid, values, strict=True) for f in grid_fields(key)}
               for values in itertools.product(*grid.values())]
     base = read_base(settings.base)
-    sweep_base = {name: {**base.get(name, {}), **tables[name]} for name in BASE_TABLES}
+    sweep_base = merge_tables(base, tables, BASE_TABLES)
     cells = _series_cells(series, combos, tables, settings)
     cells += [_resolve(cell_id(f), f, sweep_base) for f in explicit]
     _check_cells_apart(cells, settings)

@@ -19,6 +19,7 @@ from mamtp_mj.task import (
     list_presets,
     load_task,
     parse_overrides,
+    preset_path,
     task_from_dict,
     task_to_toml,
 )
@@ -102,11 +103,10 @@ def test_overrides_and_toml_round_trip(tmp_path):
 
 
 def test_every_preset_loads_and_names_its_setting():
+    from mamtp.studies.make_presets import PRESETS
+
     names = list_presets()
-    for n in range(2, 10):
-        assert f"{n}v{n}_repulsive_v1.0_policy3" in names
-    for speed in ("0.8", "0.9", "1.0", "1.1", "1.2"):
-        assert f"3v3_repulsive_v{speed}_policy3" in names
+    assert names == sorted(PRESETS)  # the generator's presets, no other
     for name in names:
         task = load_task(name)
         if name[0].isdigit():
@@ -115,6 +115,15 @@ def test_every_preset_loads_and_names_its_setting():
     assert no.avoid_radius == 0.7 and no.apf_gamma == 0.5 and no.allocation == "policy3-no"
     with pytest.raises(TaskError, match="does not exist"):
         load_task("no_such_preset")
+
+
+def test_the_generator_writes_the_shipped_presets_byte_for_byte(tmp_path):
+    from mamtp.studies.make_presets import main
+
+    main(tmp_path)
+    for name in list_presets():
+        assert (tmp_path / f"{name}.toml").read_text() == preset_path(name).read_text(), name
+    assert sorted(p.stem for p in tmp_path.glob("*.toml")) == list_presets()
 
 
 # ---- the validation's properties (one mechanism with training's, mamtp_mj.config) ----

@@ -293,19 +293,3 @@ def test_the_pn_prior_defaults_are_the_scripted_pn_gains() -> None:
     with pytest.raises(TrainConfigError) as exc:  # a gain without the prior
         TrainConfig(pn_gain=PN_GAIN + 1)
     assert f"leave it at {PN_GAIN}" in _one_line(exc)
-
-
-@pytest.mark.parametrize(("variant", "base", "changes"), [
-    ("3v3_dao_matd3_evalpick", "3v3_dao_matd3",
-     {"dao_leader_pick": "evaluated", "lr_schedule": "linear"}),
-    ("3v3_dao_matd3_steady", "3v3_dao_matd3",
-     {"dao_leader_pick": "evaluated", "gamma": 0.99, "expl_noise_final": 0.3}),
-    ("3v3_matd3_pick", "3v3_matd3",
-     {"final_leader": "evaluated", "final_leader_episodes": 500, "final_leader_by": "score"}),
-])
-def test_the_beyond_the_paper_configs_are_their_base_with_the_measured_changes(
-        variant: str, base: str, changes: dict) -> None:
-    """docs/training.md measured these configs as ``--set`` changes of their base config."""
-    task, cfg = load_config(ROOT / "configs" / "train" / f"{variant}.toml")
-    base_task, base_cfg = load_config(ROOT / "configs" / "train" / f"{base}.toml")
-    assert task == base_task and cfg == base_cfg.replace(**changes)

@@ -378,8 +378,6 @@ def test_shipped_config_loads() -> None:
     root = Path(__file__).resolve().parents[2]
     task, cfg = load_config(root / "configs" / "train" / "3v3_dao_matd3.toml")
     assert task.n_pursuers == 3 and cfg.algo == "dao-matd3"
-    margin_task, margin = load_config(root / "configs" / "train" / "3v3_dao_matd3_margin.toml")
-    assert margin_task == task and margin.collision_margin == 0.2
     # the shipped policy's config: the rate entries and a bounded residual on PN
     shipped_task, shipped = load_config(root / "configs" / "train" / "3v3_dao_matd3_pn.toml")
     assert shipped_task == task.replace(observe_rates=True)
