@@ -108,9 +108,11 @@ def test_a_base_chain_resolves_relative_to_each_file_not_the_working_directory(
         tmp_path: Path) -> None:
     _write(tmp_path / "a" / "root.toml", "[task]\nn_pursuers = 2\nn_evaders = 2\n"
            "[train]\nepisodes = 7\ngamma = 0.9\n")
-    _write(tmp_path / "a" / "b" / "mid.toml", 'base = "../root.toml"\n[train]\ngamma = 0.8\n')
-    top = _write(tmp_path / "c" / "top.toml", 'base = "../a/b/mid.toml"\n[task]\n'
-                 "relative_speed = 0.9\n[train]\nbatch_size = 64\n")
+    up = Path("..")  # each base one folder up from the file that names it
+    _write(tmp_path / "a" / "b" / "mid.toml",
+           f'base = "{(up / "root.toml").as_posix()}"\n[train]\ngamma = 0.8\n')
+    top = _write(tmp_path / "c" / "top.toml", f'base = "{(up / "a" / "b" / "mid.toml").as_posix()}"'
+                 "\n[task]\nrelative_speed = 0.9\n[train]\nbatch_size = 64\n")
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     cwd = Path.cwd()
