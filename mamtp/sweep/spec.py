@@ -70,6 +70,7 @@ from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.sim3d.sensors import SensorPreset
 from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
 from training.config import (
+    REMOVED_OPTIONS,
     TRAIN_FIELDS,
     TrainConfig,
     TrainConfigError,
@@ -224,6 +225,10 @@ def _check_field_key(key: str, where: str) -> tuple[str, str]:
     if prefix not in PREFIXES or not name:
         raise SweepError(f"{where} key {key!r} is not allowed: must be task.FIELD, train.FIELD "
                          "or ppo.FIELD")
+    if prefix == "train" and name in REMOVED_OPTIONS:
+        commit = REMOVED_OPTIONS[name].commit
+        raise SweepError(f"{where} key {key!r}: the option was removed after its trial; commit "
+                         f"{commit} is the last to have it (git checkout {commit} reruns it)")
     if name not in PREFIXES[prefix]:
         raise SweepError(f"{where} key {key!r}: unknown {prefix} field {name!r}; allowed: "
                          f"{', '.join(PREFIXES[prefix])}")

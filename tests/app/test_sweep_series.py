@@ -88,6 +88,9 @@ def test_series_cross_the_grid_over_their_own_base():
     (('learner = "ppo"', 'learner = "sac"'), "one of matd3, ppo"),
     (('baselines = ["pursuit"]', 'baselines = ["greedy"]'), "a list of pursuit, pn"),
     (('"task.allocation" = "policy1"', '"task.bogus" = 1'), "unknown task field 'bogus'"),
+    (('"task.allocation" = "policy1"', '"train.n_step" = 3'),
+     "series.p1 key 'train.n_step': the option was removed after its trial; commit 977c9c0 is "
+     "the last to have it (git checkout 977c9c0 reruns it)"),
     (('name = "shipped"', 'name = "p1"'), "distinct series names"),
     (('base = "configs/train/3v3_dao_matd3_pn.toml"', 'base = "configs/train/none"'),
      "sweep base 'configs/train/none' does not exist"),

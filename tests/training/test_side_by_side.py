@@ -103,6 +103,18 @@ def test_stacked_update_and_actions_equal_k_separate_learners(skip: Any, bound: 
         assert np.array_equal(mine, theirs) or (clip and np.allclose(mine, theirs, atol=1e-6))
 
 
+
+@pytest.mark.parametrize("clip", [0.0, 0.5])
+def test_a_stack_of_one_is_the_learner_alone_bit_for_bit(clip: float) -> None:
+    """K = 1 is one learner's own layout: the one update gives the same bits either way,
+    with clipping too (the same shapes, so the same per-network norm sums)."""
+    cfg = TrainConfig(algo="matd3", hidden=(16, 8), batch_size=32, policy_delay=2, tau=0.1,
+                      critic_grad_clip=clip)
+    alone = MATD3(3, 12, cfg, seed=7)
+    stack = StackedMATD3([copy.deepcopy(alone)])
+    step_alone_and_stacked([alone], stack, torch.Generator().manual_seed(3), steps=4, b=32)
+    _assert_equal_tree(alone.state_dict(), stack.sync(0).state_dict(), "learner 0")
+
 # ---- whole runs ----
 @pytest.mark.slow
 @pytest.mark.parametrize(("algo", "schedule", "extra"), [
