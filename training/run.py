@@ -58,6 +58,7 @@ from training.config import (
     load_config,
     read_run_config,
 )
+from training.environment import training_env_fn
 from training.evaluate import actor_policy
 from training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader, set_lr_factor
 from training.plots import plot_curves
@@ -117,25 +118,6 @@ def store_transitions(
     ended episode's last observation where an env was auto-reset), and only termination
     (success, collision) masks the bootstrap; a truncated (timeout) transition bootstraps."""
     buffer.add(*window.push(obs, act, rew, info["final_obs"], terminated, truncated))
-
-
-def training_env_fn(cfg: TrainConfig) -> Callable[[TaskConfig, int, int], Any]:
-    """``env_fn(task, num_envs, seed)`` of the training environments: the 2D model, with the
-    training-only ``collision_margin`` and, when ``velocity_lag`` or ``apf_lead`` is > 0, its
-    lagged variant (which with no lag is the paper's model, so ``apf_lead`` alone still acts)."""
-    from mamtp_mj.sim2d.lagged2d import LaggedPursuit2D
-    from mamtp_mj.sim2d.pursuit2d import Pursuit2D
-
-    def env_fn(task: TaskConfig, num_envs: int, env_seed: int) -> Any:
-        distance = task.body_diameter + cfg.collision_margin
-        if cfg.velocity_lag > 0 or cfg.apf_lead > 0:
-            return LaggedPursuit2D(task, num_envs=num_envs, seed=env_seed,
-                                   collision_distance=distance, velocity_lag=cfg.velocity_lag,
-                                   apf_lead=cfg.apf_lead)
-        return Pursuit2D(task, num_envs=num_envs, seed=env_seed, collision_distance=distance)
-
-    return env_fn
-
 
 
 # ---- the run's state ----

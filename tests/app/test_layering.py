@@ -25,6 +25,7 @@ LAYERS = {
     "mamtp_mj.task": 3,
     "mamtp_mj.rules": 4,
     "mamtp_mj.allocation": 4,
+    "mamtp_mj.episode": 4.5,  # the task's episode: above the rules, below every dynamics
     "mamtp_mj.sim2d": 5,
     "mamtp_mj.sim3d": 6,
     "mamtp_mj.evaluation": 7,

@@ -16,7 +16,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-import mamtp_mj.sim2d.pursuit2d as pursuit2d_module
+import mamtp_mj.episode as episode_module
 from mamtp_mj.rules.evaders import evader_start, evader_step, path_radii, repulsive_direction
 from mamtp_mj.rules.motion import (
     apf_repulsion,
@@ -351,11 +351,11 @@ class CountingAllocate:
     """Wraps the real ``allocate``, recording the env step count at every call."""
 
     def __init__(self, monkeypatch, env_ref):
-        self.real = pursuit2d_module.allocate
+        self.real = episode_module.allocate
         self.env_ref = env_ref
         self.calls: list[int] = []
         self.last: np.ndarray | None = None
-        monkeypatch.setattr(pursuit2d_module, "allocate", self)
+        monkeypatch.setattr(episode_module, "allocate", self)
 
     def __call__(self, *args, **kwargs):
         env = self.env_ref[0]

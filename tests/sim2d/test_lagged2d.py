@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import math
 
 import numpy as np
@@ -9,9 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mamtp_mj.episode import PursuitEpisode
 from mamtp_mj.rules.events import Outcome
-from mamtp_mj.sim2d.lagged2d import LaggedPursuit2D
-from mamtp_mj.sim2d.pursuit2d import Pursuit2D
+from mamtp_mj.sim2d.lagged2d import LaggedKinematics2D, LaggedPursuit2D
+from mamtp_mj.sim2d.pursuit2d import Kinematics2D, Pursuit2D
 from mamtp_mj.task import TaskConfig
 from training.config import TrainConfig
 from training.run import training_env_fn
@@ -85,7 +87,8 @@ def test_a_wider_collision_distance_ends_near_misses():
     task = TaskConfig(n_pursuers=2, n_evaders=1, apf=False)
     results = {}
     for distance in (None, 0.35):
-        env = Pursuit2D(task, num_envs=1, seed=0, auto_reset=False, collision_distance=distance)
+        env = PursuitEpisode(task, Kinematics2D(task), seed=0, auto_reset=False,
+                             collision_distance=distance)
         env.reset()
         env.p_pos[0] = [[0.0, 0.0], [0.0, 0.3]]  # 0.3 m apart, flying in parallel
         env.p_head[0] = [0.0, 0.0]
@@ -93,22 +96,54 @@ def test_a_wider_collision_distance_ends_near_misses():
         results[distance] = int(env.step(np.zeros((1, 2)))[4]["outcome"][0])
     assert results[None] == Outcome.RUNNING  # R_i = 0.2 m: a near miss
     assert results[0.35] == Outcome.COLLISION
-    with pytest.raises(ValueError, match="collision_distance"):
-        Pursuit2D(task, collision_distance=0.1)
+    with pytest.raises(ValueError, match="collision_distance=0.1 is not allowed"):
+        PursuitEpisode(task, Kinematics2D(task), collision_distance=0.1)
     with pytest.raises(ValueError, match="velocity_lag"):
         LaggedPursuit2D(task, velocity_lag=-0.1)
+
+
+def test_the_simulators_take_no_training_aid():
+    # the training aids enter through the training environment (training.environment)
+    task = TaskConfig()
+    for cls in (Pursuit2D, LaggedPursuit2D):
+        assert "collision_distance" not in inspect.signature(cls).parameters
+        assert cls(task, num_envs=1, seed=0).collision_distance == task.body_diameter
 
 
 def test_training_picks_its_environments_from_the_config():
     task = TaskConfig()
     plain = training_env_fn(TrainConfig())(task, 2, 0)
-    assert type(plain) is Pursuit2D and plain.collision_distance == task.body_diameter
+    assert type(plain.dynamics) is Kinematics2D and plain.collision_distance == task.body_diameter
+    assert plain.auto_reset and plain.num_envs == 2
     env = training_env_fn(TrainConfig(velocity_lag=0.2, collision_margin=0.15))(task, 2, 0)
-    assert isinstance(env, LaggedPursuit2D) and env.velocity_lag == 0.2
+    assert isinstance(env.dynamics, LaggedKinematics2D) and env.dynamics.velocity_lag == 0.2
     assert env.collision_distance == pytest.approx(task.body_diameter + 0.15)
+    lead = training_env_fn(TrainConfig(apf_lead=0.1))(task, 2, 0)
+    assert isinstance(lead.dynamics, LaggedKinematics2D) and lead.dynamics.velocity_lag == 0.0
     for bad in ({"velocity_lag": -0.2}, {"collision_margin": -0.01}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TrainConfig(**bad)
+
+
+@pytest.mark.parametrize("cfg", [TrainConfig(), TrainConfig(collision_margin=0.15),
+                                 TrainConfig(velocity_lag=0.2, apf_lead=0.1)])
+def test_the_training_environment_is_the_simulator_with_its_aids(cfg):
+    """The training environment steps exactly as the public simulator of its dynamics, but for
+    the collision distance, judged with the margin."""
+    task = TaskConfig(n_pursuers=4, n_evaders=3, max_steps=40)
+    train = training_env_fn(cfg)(task, 3, 4)
+    lagged = cfg.velocity_lag > 0 or cfg.apf_lead > 0
+    sim = (LaggedPursuit2D(task, 3, seed=4, velocity_lag=cfg.velocity_lag, apf_lead=cfg.apf_lead)
+           if lagged else Pursuit2D(task, 3, seed=4))
+    sim.collision_distance = train.collision_distance
+    np.testing.assert_array_equal(train.reset(), sim.reset())
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        a = rng.uniform(-1, 1, (3, 4))
+        out_t, out_s = train.step(a), sim.step(a)
+        for x, y in zip(out_t[:4], out_s[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(out_t[4]["outcome"], out_s[4]["outcome"])
 
 
 def test_apf_lead_repels_closing_pursuers_earlier():
