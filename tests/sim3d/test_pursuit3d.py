@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import inspect
+
 import mujoco
 import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
 import mamtp_mj
+from mamtp_mj.episode import Dynamics, PursuitEpisode
 from mamtp_mj.evaluation.episodes import episode_seed
 from mamtp_mj.evaluation.eval3d import evaluate_3d
 from mamtp_mj.evaluation.parity import random_command_parity
@@ -15,6 +18,7 @@ from mamtp_mj.evaluation.scripted import pure_pursuit_policy
 from mamtp_mj.rules.events import Outcome
 from mamtp_mj.sim2d.pursuit2d import Pursuit2D
 from mamtp_mj.sim3d.pursuit3d import Pursuit3D, SimConfig
+from mamtp_mj.sim3d.quadrotors import Quadrotors
 from mamtp_mj.sim3d.scene import CAPTURED_RGB
 from mamtp_mj.task import TaskConfig
 
@@ -22,6 +26,18 @@ from mamtp_mj.task import TaskConfig
 @pytest.fixture(scope="module")
 def env3d() -> Pursuit3D:
     return Pursuit3D(TaskConfig(relative_speed=0.8), sensors="ideal")
+
+
+def test_the_quadrotors_are_a_dynamics_of_the_one_episode(env3d):
+    """Pursuit3D is the task's episode driving the MuJoCo quadrotors, not a 2D subclass."""
+    quads = env3d.dynamics
+    assert isinstance(quads, Quadrotors) and isinstance(quads, Dynamics)
+    for name in ("reset", "advance", "perceived", "perceived_before", "step_info"):
+        assert (list(inspect.signature(getattr(quads, name)).parameters)
+                == list(inspect.signature(getattr(Dynamics, name)).parameters)[1:]), name
+    assert isinstance(env3d, PursuitEpisode) and not isinstance(env3d, Pursuit2D)
+    assert Pursuit3D.__mro__[1] is PursuitEpisode
+    assert env3d.data is quads.data and env3d.navigator is quads.navigator
 
 
 @pytest.mark.parametrize("episode", [0, 1, 2])
