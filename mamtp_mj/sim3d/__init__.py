@@ -1,1 +1,1 @@
-"""The task flown in MuJoCo: scene, sensors, estimator, command chain, and ``Pursuit3D``."""
+"""The task flown in MuJoCo: scene, sensors, estimator, command chain, quadrotor dynamics, Pursuit3D."""

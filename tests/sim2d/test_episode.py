@@ -176,3 +176,25 @@ def test_observation_and_allocation_read_what_the_dynamics_perceives():
     a.step(np.zeros((1, 2)))  # a reassignment step (K = 1), no capture
     b.step(np.zeros((1, 2)))
     assert a.assignment.tolist() == [[0, 0]] and b.assignment.tolist() == [[1, 1]]
+
+
+def test_reset_envs_restarts_one_2d_environment_as_a_fresh_single_run():
+    task = TaskConfig(allocation="policy3-sample", policy3_samples=10)
+    rng = np.random.default_rng(0)
+    env = Pursuit2D(task, 2, seed=[1, 2], auto_reset=False)
+    env.reset()
+    for _ in range(5):
+        env.step(rng.uniform(-1, 1, (2, 3)))
+    before = env.p_pos[0].copy()
+    obs = env.reset_envs([1], [99])
+    single = Pursuit2D(task, 1, seed=[99], auto_reset=False)
+    np.testing.assert_array_equal(obs[1], single.reset()[0])
+    np.testing.assert_array_equal(env.p_pos[0], before)  # the other one goes on untouched
+    assert env.steps.tolist() == [5, 0]
+    for _ in range(10):
+        a = rng.uniform(-1, 1, (2, 3))
+        out, one = env.step(a), single.step(a[1:])
+        np.testing.assert_array_equal(out[0][1], one[0][0])
+        np.testing.assert_array_equal(out[1][1], one[1][0])
+    with pytest.raises(ValueError, match="got 2 seeds for 1 environments"):
+        env.reset_envs([0], [1, 2])
