@@ -7,7 +7,7 @@ trains one policy on every pursuer's experience. The trained policy is then eval
 project's own evaluation (``mamtp_mj.evaluation.episodes.evaluate_2d``) and its JSON summary printed.
 
 Two details of the SuperSuit / SB3 bridge are handled by ``SharedPursuerVecEnv``
-(``mamtp/sweep/ppo.py``, shared with the PPO learner of ``mamtp sweep`` and ``mamtp experiment``):
+(``training/ppo.py``, the PPO learner of ``mamtp sweep`` and ``mamtp experiment``):
 
 * SuperSuit's SB3 adapter folds terminations and truncations into one ``done`` and does not set
   ``info["TimeLimit.truncated"]``, the key PPO reads to bootstrap a timeout from
@@ -17,7 +17,8 @@ Two details of the SuperSuit / SB3 bridge are handled by ``SharedPursuerVecEnv``
 * SuperSuit's vector environment has no ``seed()``, which ``PPO(seed=...)`` calls: the wrapper
   keeps the seed for the next reset, where copy ``k`` is reset with ``seed + k``.
 
-Run: ``python examples/sb3_ppo.py --timesteps 200000 --seed 0`` (needs ``pip install -e ".[sb3]"``).
+Run: ``python examples/sb3_ppo.py --timesteps 200000 --seed 0`` (needs ``pip install -e ".[sb3]"``;
+without it the example prints that hint in one line and exits with code 2).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mamtp.sweep.ppo import make_vec_env, shared_policy
+from training.ppo import make_vec_env, sb3_missing, shared_policy
 
 
 def make_task(relative_speed: float = 1.0, task_file: str | None = None):
@@ -86,8 +87,13 @@ def wall_time_limit(seconds: float | None):
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    """Train, evaluate and print the summary (with ``train_wall_s`` and more); returns it."""
+    """Train, evaluate and print the summary (with ``train_wall_s`` and more); returns it.
+    Without the extra ``sb3``: the install hint in one line, exit code 2."""
     args = parse_args(argv)
+    missing = sb3_missing()
+    if missing:
+        print(f"sb3_ppo.py: error: {missing}", file=sys.stderr)
+        raise SystemExit(2)
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor

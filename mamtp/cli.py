@@ -89,7 +89,8 @@ def _add_policy_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--checkpoint", metavar="PATH", default=None,
                    help="a trained policy: a shipped one by name ('default': the shipped 3v3 "
                         "DAO-MATD3 policy, 'fast': the fast-evader policy), policy.pt, a run's "
-                        "checkpoint.pt, or a run folder (none: 'default')")
+                        "checkpoint.pt, or a run folder; a PPO run folder or its "
+                        "ppo_shared.zip (none: 'default')")
 
 
 def _add_sensor_arg(p: argparse.ArgumentParser) -> None:
@@ -103,20 +104,24 @@ def resolve_policy(policy: str | None, checkpoint: str | None, task_source: str 
     """The policy callable, the task it runs on, and a description of the policy.
 
     A scripted ``policy`` runs on the given task (default task; ``pn`` and ``encircle`` with
-    ``observe_rates`` on). Otherwise the ``checkpoint`` (default: the shipped policy) runs on
-    its own task, or on ``task_source``; ``overrides`` apply to either.
+    ``observe_rates`` on). Otherwise the ``checkpoint`` (default: the shipped policy; a MATD3
+    policy file or run folder, or a PPO run folder or its ``ppo_shared.zip``: the learner is
+    told from the file, ``training.learners``) runs on its own task, or on ``task_source``;
+    ``overrides`` apply to either.
     """
     if policy is not None:  # pn and encircle read the rate entries: observe_rates on
         scripted, task = scripted_policy(policy, load_task(task_source, overrides))
         return scripted, task, SCRIPTED[policy]
     import torch
 
-    from training.evaluate import SHIPPED_POLICIES, checkpoint_info, checkpoint_path, load_policy
+    from training.evaluate import SHIPPED_POLICIES, checkpoint_path
+    from training.learners import learner_of
 
     torch.set_num_threads(1)  # small actors: one thread is fastest, and workers fork safely
     path = checkpoint_path(checkpoint)
+    entry = learner_of(path)
     if task_source is None:
-        trained = checkpoint_info(path).get("task", {})
+        trained = entry.trained_task(path)
         task = task_from_dict({**trained, **parse_overrides(overrides)}, source=str(path))
     else:
         task = load_task(task_source, overrides)
@@ -124,7 +129,7 @@ def resolve_policy(policy: str | None, checkpoint: str | None, task_source: str 
         name = "shipped policy" + ("" if checkpoint in (None, "default") else f" {checkpoint!r}")
     else:
         name = f"checkpoint {checkpoint}"
-    return load_policy(path, task), task, name
+    return entry.load_policy(path, task), task, name
 
 
 def _resolve(args: argparse.Namespace) -> tuple[Callable, TaskConfig, str]:

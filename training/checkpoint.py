@@ -69,6 +69,10 @@ def load_checked(path: str | Path, kinds: tuple[str, ...] = ("train", "policy"))
         raise _not_ours(p, "an empty file")
     if head != _ZIP_MAGIC:
         raise _not_ours(p, "not a torch file")
+    from training.ppo import is_sb3_model  # training.ppo imports this module
+
+    if is_sb3_model(p):
+        raise _not_ours(p, "an SB3 model (a PPO policy), not a MATD3 checkpoint")
     try:
         data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds; the reason given is ours

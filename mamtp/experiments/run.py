@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Profile, baseline_cost_s, unit_cost_s
-from mamtp.sweep.ppo import sb3_missing
-from mamtp.sweep.spec import Learner, Sweep, parse_seeds
+from mamtp.sweep.spec import Sweep, parse_seeds
 from mamtp_mj.files import check_output_dir, write_text_atomic
+from training.learners import missing_for
 
 ALL = "all"
 META_FILE = "experiment.json"
@@ -155,7 +155,7 @@ def run_experiment(figures: Sequence[Figure], profile: Profile, out: str | Path,
     for sweep in sweeps.values():  # refuse a folder holding other cells before any work
         prepare_folder(sweep, folder_of(out, sweep))
     todo = pending(sweeps, out)
-    missing = sb3_missing() if any(cell.learner is Learner.PPO for _, cell in todo) else None
+    missing = missing_for([cell.learner for _, cell in todo])
     if missing:
         raise ExperimentError(missing)
     _announce(figures, profile, sweeps, todo, out, workers, address)

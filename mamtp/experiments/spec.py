@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -19,6 +19,7 @@ from typing import Any
 
 from mamtp.sweep.spec import Learner, Sweep, build_sweep, grid_fields
 from mamtp_mj.task import LARGE_TEAM
+from training.learners import learner
 
 EPISODE = "episode"  # the x field of the curves over training (Fig. 10 and 11)
 TEAM = "pursuers n = evaders m"
@@ -168,10 +169,40 @@ def _scale(n: int, at_3: float, at_other: float, other: int) -> float:
 def _steps(cell: Any) -> float:
     """Modelled steps per training or evaluation episode of ``cell`` (capped at max_steps)."""
     steps = STEPS_PER_EPISODE_PER_PURSUER * cell.task.n_pursuers
-    if cell.learner is not Learner.PPO:
-        prior = cell.train.pn_prior or cell.train.encircle_prior
-        steps *= WITH_PRIOR_STEPS_FACTOR if prior else FROM_SCRATCH_STEPS_FACTOR
+    steps *= LEARNER_COSTS[cell.learner].steps_factor(cell)
     return min(cell.task.max_steps, steps)
+
+
+def _matd3_steps_factor(cell: Any) -> float:
+    prior = cell.train.pn_prior or cell.train.encircle_prior
+    return WITH_PRIOR_STEPS_FACTOR if prior else FROM_SCRATCH_STEPS_FACTOR
+
+
+def _matd3_train_s(sweep: Sweep, cell: Any) -> float:
+    s = sweep.settings
+    per_step = _scale(cell.task.n_pursuers, TRAIN_S_PER_STEP_3V3, TRAIN_S_PER_STEP_6V6, 6)
+    seeds = len(s.seeds)
+    speedup = min(SIDE_BY_SIDE_SPEEDUP_MAX, 1 + 0.15 * (seeds - 1)) if s.side_by_side else 1.0
+    return cell.train.episodes * _steps(cell) * per_step / speedup
+
+
+@dataclass(frozen=True)
+class LearnerCost:
+    """One learner's cost model: the factor on the modelled steps of its cells' episodes, the
+    CPU seconds of one unit's training, and the number of snapshots one unit evaluates."""
+
+    steps_factor: Callable[[Any], float]
+    train_s: Callable[[Sweep, Any], float]
+    snapshots: Callable[[Any], int]
+
+
+# every learner of training.learners has one (test_experiments checks it)
+LEARNER_COSTS = {
+    Learner.MATD3: LearnerCost(_matd3_steps_factor, _matd3_train_s,
+                               lambda cell: cell.train.episodes // cell.train.eval_every + 1),
+    Learner.PPO: LearnerCost(lambda cell: 1.0, lambda sweep, cell: cell.ppo.timesteps * PPO_S_PER_TIMESTEP,
+                             lambda cell: 0),
+}
 
 
 def _eval_s(cell: Any, episodes_2d: int, episodes_3d: int, sims: Sequence[str]) -> float:
@@ -187,16 +218,10 @@ def _eval_s(cell: Any, episodes_2d: int, episodes_3d: int, sims: Sequence[str]) 
 def unit_cost_s(sweep: Sweep, cell: Any) -> float:
     """Estimated CPU seconds of one unit of ``cell``: training, its evaluations, snapshots."""
     s = sweep.settings
-    if cell.learner is Learner.PPO:
-        train = cell.ppo.timesteps * PPO_S_PER_TIMESTEP
-        policies, snapshots = 1, 0
-    else:
-        per_step = _scale(cell.task.n_pursuers, TRAIN_S_PER_STEP_3V3, TRAIN_S_PER_STEP_6V6, 6)
-        seeds = len(s.seeds)
-        speedup = min(SIDE_BY_SIDE_SPEEDUP_MAX, 1 + 0.15 * (seeds - 1)) if s.side_by_side else 1.0
-        train = cell.train.episodes * _steps(cell) * per_step / speedup
-        policies = 2 if s.evaluate_best else 1
-        snapshots = cell.train.episodes // cell.train.eval_every + 1 if s.snapshots else 0
+    cost = LEARNER_COSTS[cell.learner]
+    train = cost.train_s(sweep, cell)
+    policies = sum(role != "best" or s.evaluate_best for role in learner(cell.learner).policies)
+    snapshots = cost.snapshots(cell) if s.snapshots else 0
     evaluate = policies * _eval_s(cell, s.episodes_2d, s.episodes_3d, s.evaluate)
     evaluate += snapshots * _eval_s(cell, s.episodes_2d, s.episodes_3d, s.snapshots)
     return UNIT_OVERHEAD_S + train + evaluate

@@ -22,11 +22,12 @@ from typing import Any
 
 import tomli_w
 
-from mamtp.sweep.ppo import PPO_TABLE, sb3_missing
 from mamtp.sweep.records import latest, read_rows, write_outputs
-from mamtp.sweep.spec import SWEEP_TABLE, Learner, Sweep, SweepError, changed_cells
+from mamtp.sweep.spec import SWEEP_TABLE, Sweep, SweepError, changed_cells
 from mamtp.sweep.unit import Unit, run_cell, store_returned_files
 from mamtp_mj.files import check_output_dir, write_text_atomic
+from training.learners import missing_for
+from training.ppo import PPO_TABLE
 
 RETRIES = 2  # Ray retries of a unit whose worker died, before it is recorded failed
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": "egl",
@@ -125,7 +126,7 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None, address
     write_outputs(out, name, cells, list(rows.values()))
     if not todo:
         return list(rows.values())
-    missing = sb3_missing() if any(u.learner == Learner.PPO for u in todo) else None
+    missing = missing_for([u.learner for u in todo])
     if missing:
         raise SweepError(missing)
     started = start_ray(workers or os.cpu_count() or 1, address)

@@ -29,7 +29,7 @@ base = "configs/train/3v3_matd3.toml"   # a training TOML under [task] and [trai
 evaluate_best = false                   # evaluate policy.pt only, not policy_best.pt as well
 snapshots = ["3d"]                      # also every evaluated policy of the training, here
 
-[ppo]                                   # the PPO learner's settings (mamtp.sweep.ppo)
+[ppo]                                   # the PPO learner's settings (training.ppo)
 timesteps = 120000
 
 [grid]
@@ -65,11 +65,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from mamtp.sweep.ppo import PPO_FIELDS, PPO_TABLE, PPOConfig
 from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.sim3d.sensors import SensorPreset
 from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
 from training.config import TRAIN_FIELDS, TrainConfig, load_config
+from training.learners import Learner, LearnerError, learner
+from training.ppo import PPO_FIELDS, PPO_TABLE, PPOConfig
 
 
 class SweepError(ConfigError):
@@ -89,13 +90,6 @@ class Baseline(StrEnum):
     PURSUIT = "pursuit"
     PN = "pn"
     ENCIRCLE = "encircle"  # beyond the paper: for evaders faster than the pursuers
-
-
-class Learner(StrEnum):
-    """What trains a cell's runs."""
-
-    MATD3 = "matd3"  # the project's trainer: MATD3 or DAO-MATD3 (train.algo)
-    PPO = "ppo"  # Stable-Baselines3 PPO shared by the pursuers ([ppo], mamtp.sweep.ppo)
 
 
 @dataclass(frozen=True)
@@ -281,9 +275,12 @@ def _one_series(table: Mapping[str, Any], k: int) -> Series:
     name = table.get("name")
     if not isinstance(name, str) or not SERIES_NAME.fullmatch(name):
         raise _fail(f"series[{k}].name", name, "a name of lower-case letters, digits, - and _")
-    learner = table.get("learner", Learner.MATD3.value)
-    if learner not in [m.value for m in Learner]:
-        raise _fail(f"series.{name}.learner", learner, f"one of {', '.join(m.value for m in Learner)}")
+    learner_name = table.get("learner", Learner.MATD3.value)
+    try:
+        learner(learner_name)
+    except LearnerError:
+        raise _fail(f"series.{name}.learner", learner_name,
+                    f"one of {', '.join(m.value for m in Learner)}") from None
     base = table.get("base", "")
     if not isinstance(base, str):
         raise _fail(f"series.{name}.base", base, "a training TOML file name")
@@ -291,7 +288,7 @@ def _one_series(table: Mapping[str, Any], k: int) -> Series:
     if baselines is not None:
         _closed(baselines, Baseline, f"series.{name}.baselines")
     fields = _check_fields({k: v for k, v in table.items() if k not in SERIES_KEYS}, f"series.{name}")
-    return Series(name, fields, base, Learner(learner),
+    return Series(name, fields, base, Learner(learner_name),
                   None if baselines is None else tuple(Baseline(b) for b in baselines))
 
 
@@ -442,7 +439,8 @@ def _check_cells_apart(cells: list[Cell], settings: SweepSettings) -> None:
         if cell.id in seen:
             raise SweepError(f"cell {cell.id} appears twice (an explicit cell repeats a grid cell?)")
         seen.add(cell.id)
-        if cell.learner is Learner.MATD3 and cell.train.eval_seed == settings.eval_seed:
+        picks_best = "best" in learner(cell.learner).policies  # on train.eval_seed
+        if picks_best and cell.train.eval_seed == settings.eval_seed:
             raise _fail("sweep.eval_seed", settings.eval_seed,
                         "must differ from train.eval_seed (the seed that picks the best policy)")
 
@@ -495,8 +493,7 @@ def _cell_changes(before: Mapping[str, Any], cell: Cell) -> list[str]:
     changes = [f"cell {cell.id}: {key}: {before.get(key, default)!r} -> {now.get(key, default)!r}"
                for key, default in (("learner", Learner.MATD3.value), ("baselines", None))
                if before.get(key, default) != now.get(key, default)]
-    tables = ("task", "train") if cell.learner is Learner.MATD3 else ("task", "ppo")
-    for table in tables:
+    for table in ("task", learner(cell.learner).table):
         # a field added since the sweep was written counts as its default
         old_t, new_t = {**_table_defaults(table), **before.get(table, {})}, now[table]
         changes += [f"cell {cell.id}: {table}.{key}: {old_t.get(key)!r} -> {new_t.get(key)!r}"

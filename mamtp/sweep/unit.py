@@ -1,19 +1,18 @@
-"""One unit of a sweep: one (cell, seed). Train with the project's trainer, then evaluate.
+"""One unit of a sweep: one (cell, seed). Train with the cell's learner, then evaluate.
 
-A unit trains into ``DIR/runs/<cell>/seed<k>/`` (resuming from its last checkpoint when the
-folder holds one, starting afresh when it holds none, and not at all when its ``run.json``
-says it finished), then evaluates the final (``policy.pt``) and the best (``policy_best.pt``,
-unless ``evaluate_best`` is off) policy on the sweep's sims, every snapshot on the
-``snapshots`` sims, and the scripted baselines on the same evaluation episodes (once per cell,
-cached in ``DIR/baselines/``). A cell of learner ``ppo`` trains Stable-Baselines3 PPO instead
-(``mamtp.sweep.ppo``: ``ppo_shared.zip``, evaluated as the final policy). It returns its result
-row; it raises nothing: a failure is a row with ``status`` ``failed``.
+Everything that depends on the learner goes through its entry in ``training.learners``. A unit
+trains into ``DIR/runs/<cell>/seed<k>/`` (MATD3: resuming from its last checkpoint when the
+folder holds one, starting afresh when it holds none; any learner: not at all when its
+``run.json`` says it finished), then evaluates the learner's final (MATD3 ``policy.pt``, PPO
+``ppo_shared.zip``) and best (MATD3 ``policy_best.pt``, unless ``evaluate_best`` is off) policy
+on the sweep's sims, every snapshot on the ``snapshots`` sims, and the scripted baselines on
+the same evaluation episodes (once per cell, cached in ``DIR/baselines/``). It returns its
+result row; it raises nothing: a failure is a row with ``status`` ``failed``.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 import time
 import traceback
 from collections.abc import Sequence
@@ -21,16 +20,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mamtp.sweep import ppo
-from mamtp.sweep.spec import Learner
 from mamtp_mj.evaluation.report import evaluation_report
 from mamtp_mj.files import write_bytes_atomic, write_text_atomic
 from mamtp_mj.task import TaskConfig, task_from_dict
+from training.learners import LEARNERS, Learner, LearnerEntry, Run, learner
 
 # small files of a run that travel back to the driver with the row (a cluster's workers may
 # write on another machine's disk); checkpoint.pt and replay.pt stay where they were written
-RETURNED_FILES = ("config.toml", "metrics.csv", "run.json", "policy.pt", "policy_best.pt",
-                  "returns.png", "steps.png", ppo.MODEL_FILE, ppo.CONFIG_FILE)
+RETURNED_FILES = tuple(dict.fromkeys(f for entry in LEARNERS.values() for f in entry.run_files))
+ROW_KEYS = {"final": "eval", "best": "eval_best"}  # a policy's role -> the row key of its reports
 
 
 @dataclass(frozen=True)
@@ -52,47 +50,25 @@ class Unit:
     def run_dir(self) -> Path:
         return Path(self.out) / "runs" / self.cell / f"seed{self.seed}"
 
+    @property
+    def entry(self) -> LearnerEntry:
+        """The unit's learner (``training.learners``)."""
+        return learner(self.learner)
+
+    @property
+    def learner_settings(self) -> dict[str, Any]:
+        """The resolved settings table of the unit's learner (``train`` or ``ppo``)."""
+        return getattr(self, self.entry.table)
+
 
 def finished_run(unit: Unit) -> dict[str, Any] | None:
     """The run summary (``run.json``) of a unit whose training is complete, else None."""
-    path = unit.run_dir / "run.json"
-    if not path.is_file():
-        return None
-    summary = json.loads(path.read_text())
-    if unit.learner == Learner.PPO:
-        complete = (summary.get("timesteps") or 0) >= unit.ppo["timesteps"]
-        return summary if complete and (unit.run_dir / ppo.MODEL_FILE).is_file() else None
-    complete = summary.get("episodes") == unit.train["episodes"]
-    return summary if complete and (unit.run_dir / "policy.pt").is_file() else None
+    return unit.entry.finished(unit.run_dir, unit.learner_settings)
 
 
 def train_unit(unit: Unit) -> dict[str, Any]:
-    """Train (or finish training) the unit's run alone; the run summary. PPO keeps no
-    checkpoint: its run starts again."""
-    from training.run import train
-
-    run_dir = unit.run_dir
-    if unit.learner == Learner.PPO:
-        _fresh_folder(run_dir)
-        cfg = ppo.PPO_TABLE.from_dict(unit.ppo)
-        return ppo.train_ppo(task_from_dict(unit.task), cfg, unit.seed, run_dir)
-    if (run_dir / "checkpoint.pt").is_file() and (run_dir / "config.toml").is_file():
-        return train(None, resume=run_dir, progress=False, tensorboard=True)
-    _fresh_folder(run_dir)
-    return train(_config(unit), out_dir=run_dir, seed=unit.seed, progress=False, tensorboard=True)
-
-
-def _config(unit: Unit) -> Any:
-    from training.config import load_config
-
-    return load_config({"task": unit.task, "train": unit.train})
-
-
-def _fresh_folder(run_dir: Path) -> None:
-    """A run interrupted before its first checkpoint keeps nothing worth resuming."""
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
-    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    """Train (or finish training) the unit's run alone; the run summary."""
+    return _train_units([unit], side_by_side=False)[0]
 
 
 def train_cell(units: list[Unit]) -> list[dict[str, Any]]:
@@ -105,26 +81,16 @@ def train_cell(units: list[Unit]) -> list[dict[str, Any]]:
     return [s if s is not None else next(trained) for s in done]
 
 
-def _train_units(units: list[Unit]) -> list[dict[str, Any]]:
-    from training.run import RunError
-    from training.side_by_side import train_side_by_side
-
+def _train_units(units: list[Unit], side_by_side: bool | None = None) -> list[dict[str, Any]]:
+    """Train the units of one cell (one learner, one task, one settings table) with their
+    learner; ``side_by_side`` None: the sweep's setting."""
     if not units:
         return []
-    started = [(u.run_dir / "checkpoint.pt").is_file() for u in units]
-    if (len(units) < 2 or units[0].learner == Learner.PPO or not units[0].settings.get("side_by_side", True)
-            or any(started) != all(started)):
-        return [train_unit(u) for u in units]
-    dirs = [u.run_dir for u in units]
-    if all(started):
-        try:
-            return train_side_by_side(None, dirs, resume=True, progress=False, tensorboard=True)
-        except RunError:  # checkpoints at different episodes: each resumes alone
-            return [train_unit(u) for u in units]
-    for run_dir in dirs:
-        _fresh_folder(run_dir)
-    return train_side_by_side(_config(units[0]), dirs, [u.seed for u in units], progress=False,
-                              tensorboard=True)
+    first = units[0]
+    together = first.settings.get("side_by_side", True) if side_by_side is None else side_by_side
+    return first.entry.train(first.task, first.learner_settings,
+                             [Run(u.seed, u.run_dir) for u in units], side_by_side=together,
+                             progress=False, tensorboard=True)
 
 
 def _in_sweep(unit: Unit, path: Path) -> str:
@@ -169,35 +135,25 @@ def _error_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}{where}"
 
 
-def _load(unit: Unit, path: Path, task: TaskConfig) -> Any:
-    if unit.learner == Learner.PPO:
-        return ppo.load_ppo_policy(path, task)
-    from training.evaluate import load_policy
-
-    return load_policy(path, task)
-
-
-def _policy_files(unit: Unit) -> list[tuple[str, str]]:
-    """(row key, file) of the policies a unit evaluates."""
-    if unit.learner == Learner.PPO:
-        return [("eval", ppo.MODEL_FILE)]
-    best = [("eval_best", "policy_best.pt")] if unit.settings.get("evaluate_best", True) else []
-    return [("eval", "policy.pt"), *best]
+def _policy_files(unit: Unit) -> list[tuple[str, Path]]:
+    """(row key, file) of the policies a unit evaluates: those its run folder holds, the best
+    one unless ``evaluate_best`` is off."""
+    files = unit.entry.policy_files(unit.run_dir)
+    if not unit.settings.get("evaluate_best", True):
+        files.pop("best", None)
+    return [(ROW_KEYS[role], path) for role, path in files.items()]
 
 
 def evaluate_snapshots(unit: Unit, task: TaskConfig) -> dict[str, dict[str, Any]]:
     """Every evaluated policy of the training (``snapshots/policy_epNNNNNN.pt``) on the
     ``snapshots`` sims: ``{episode: {sim: report}}`` (the reports without their task)."""
-    from training.checkpoint import snapshots
-    from training.evaluate import load_policy
-
     sims = unit.settings.get("snapshots") or []
-    if not sims or unit.learner == Learner.PPO:
+    if not sims:
         return {}
     out = {}
-    for episode, path in snapshots(unit.run_dir):
+    for episode, path in unit.entry.snapshots(unit.run_dir):
         shown = _in_sweep(unit, path)
-        reports = _evaluate(task, load_policy(path, task), f"checkpoint {shown}", shown,
+        reports = _evaluate(task, unit.entry.load_policy(path, task), f"checkpoint {shown}", shown,
                             unit.settings, sims)
         out[str(episode)] = {
             sim: {k: v for k, v in r.items() if k != "task"} for sim, r in reports.items()}
@@ -209,12 +165,10 @@ def evaluate_unit(unit: Unit, summary: dict[str, Any]) -> dict[str, Any]:
     evaluated."""
     task = task_from_dict(unit.task)
     row: dict[str, Any] = {"eval": {}, "eval_best": {}}
-    for key, name in _policy_files(unit):
-        path = unit.run_dir / name
-        if path.is_file():
-            shown = _in_sweep(unit, path)
-            row[key] = _evaluate(task, _load(unit, path, task), f"checkpoint {shown}", shown,
-                                 unit.settings)
+    for key, path in _policy_files(unit):
+        shown = _in_sweep(unit, path)
+        row[key] = _evaluate(task, unit.entry.load_policy(path, task), f"checkpoint {shown}",
+                             shown, unit.settings)
     row["snapshots"] = evaluate_snapshots(unit, task)
     row["baselines"] = baselines(unit)
     keys = ("episodes", "timesteps", "wall_s", "best_eval", "final_eval")

@@ -162,8 +162,7 @@ def test_an_out_that_is_a_file_is_refused(tmp_path, capsys):
 
 
 def test_ppo_without_stable_baselines3_names_the_extra(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr("mamtp.experiments.run.sb3_missing",
-                        lambda: "the PPO learner needs stable_baselines3: pip install -e .[sb3]")
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # as if not installed
     assert main(["experiment", "fig9", "--profile", "smoke", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert "pip install -e .[sb3]" in err and "\n" not in err

@@ -1,5 +1,6 @@
-"""The PPO learner of a sweep (``learner = "ppo"``): Stable-Baselines3 PPO with one policy shared
-by every pursuer, through SuperSuit (the recipe of ``examples/sb3_ppo.py``, which imports it).
+"""The PPO learner (``learner = "ppo"``, ``training.learners``): Stable-Baselines3 PPO with one
+policy shared by every pursuer, through SuperSuit (the recipe of ``examples/sb3_ppo.py``, which
+imports it).
 
 The PettingZoo environment (``mamtp_mj.parallel_env``) becomes a vector environment with one
 entry per pursuer (``supersuit.pettingzoo_env_to_vec_env_v1``), ``envs`` copies of it are
@@ -15,7 +16,8 @@ experience. Two details of the bridge are handled by ``SharedPursuerVecEnv``:
 
 A run folder holds ``ppo_shared.zip`` (the SB3 model), ``ppo.toml`` (the task and the
 ``[ppo]`` settings) and ``run.json``. PPO keeps no checkpoint: an interrupted run starts again.
-Needs the optional extra ``sb3`` (``pip install -e .[sb3]``).
+Needs the optional extra ``sb3`` (``pip install -e .[sb3]``) to train or load a model, not to
+be imported: without it those refuse in one line (:func:`require_sb3`) with the install hint.
 """
 
 from __future__ import annotations
@@ -33,10 +35,12 @@ import numpy as np
 from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.files import write_bytes_atomic, write_text_atomic
 from mamtp_mj.task import TaskConfig
+from training.checkpoint import CheckpointError
 
 MODEL_FILE = "ppo_shared.zip"
 CONFIG_FILE = "ppo.toml"
 INSTALL_HINT = "pip install -e .[sb3]"
+_LOCAL_HEADER = b"PK\x03\x04"  # a zip archive's first local file header
 
 
 class PPOConfigError(ConfigError):
@@ -65,6 +69,10 @@ PPO_TABLE = Table(PPOConfig, "ppo", PPOConfigError)
 PPO_FIELDS = PPO_TABLE.field_names
 
 
+class SB3Missing(ValueError):
+    """PPO used without the optional extra ``sb3`` (one line, with the install hint)."""
+
+
 def sb3_missing() -> str | None:
     """None when Stable-Baselines3 and SuperSuit are installed, else a one-line message."""
     missing = [m for m in ("stable_baselines3", "supersuit") if importlib.util.find_spec(m) is None]
@@ -73,9 +81,32 @@ def sb3_missing() -> str | None:
     return f"the PPO learner needs {' and '.join(missing)}: {INSTALL_HINT}"
 
 
+def require_sb3() -> None:
+    """Raise :class:`SB3Missing` (one line, the install hint) unless the extra is installed."""
+    missing = sb3_missing()
+    if missing:
+        raise SB3Missing(missing)
+
+
+def is_sb3_model(path: str | Path) -> bool:
+    """Whether ``path`` is a file saved by SB3's ``model.save`` (a zip archive whose first member
+    is SB3's ``data``; a torch file's is ``<name>/data.pkl``). Read without SB3; a truncated
+    model still counts."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+    except OSError:
+        return False
+    if len(head) < 30 or head[:4] != _LOCAL_HEADER:
+        return False
+    name_length = int.from_bytes(head[26:28], "little")
+    return head[30:30 + name_length] == b"data"
+
+
 def make_vec_env(task: TaskConfig, envs: int) -> Any:
     """``envs`` copies of the PettingZoo environment as one SB3 vector environment of
     ``envs * n_pursuers`` entries (one per pursuer)."""
+    require_sb3()
     import supersuit as ss
     from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 
@@ -134,6 +165,7 @@ def shared_policy(model: Any, task: TaskConfig) -> Any:
 
 def new_model(task: TaskConfig, cfg: PPOConfig, seed: int) -> Any:
     """An untrained SB3 PPO (``MlpPolicy``, CPU) on ``cfg.envs`` copies of the task."""
+    require_sb3()
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor
@@ -166,8 +198,60 @@ def train_ppo(task: TaskConfig, cfg: PPOConfig, seed: int, run_dir: str | Path) 
     return summary
 
 
-def load_ppo_policy(path: str | Path, task: TaskConfig) -> Any:
-    """The shared policy of a saved ``ppo_shared.zip``, as the project's policy callable."""
+def trained_task(path: str | Path) -> dict[str, Any]:
+    """The ``[task]`` table a PPO model was trained on: ``ppo.toml`` beside ``ppo_shared.zip``
+    (or in the run folder ``path``); {} for a model saved without one (``examples/sb3_ppo.py``)."""
+    import tomllib
+
+    path = Path(path)
+    config = (path if path.is_dir() else path.parent) / CONFIG_FILE
+    if not config.is_file():
+        return {}
+    try:
+        return dict(tomllib.loads(config.read_text()).get("task", {}))
+    except tomllib.TOMLDecodeError as exc:
+        raise CheckpointError(f"{str(config)!r} is not valid TOML: {exc}") from None
+
+
+def model_path(path: str | Path) -> Path:
+    """The model file ``path`` names: itself, or a run folder's ``ppo_shared.zip``."""
+    path = Path(path)
+    return path / MODEL_FILE if path.is_dir() else path
+
+
+def load_model(path: str | Path) -> Any:
+    """The SB3 PPO model of ``path`` (a model file or a PPO run folder), on the CPU. One line
+    (:class:`~training.checkpoint.CheckpointError`) for a missing or damaged model, and for
+    one whose extra is not installed (:class:`SB3Missing`)."""
+    path = model_path(path)
+    if not path.is_file():
+        raise CheckpointError(f"SB3 model {str(path)!r} does not exist")
+    missing = sb3_missing()
+    if missing:
+        raise SB3Missing(f"{str(path)!r} is an SB3 model (a PPO policy): {missing}")
     from stable_baselines3 import PPO
 
-    return shared_policy(PPO.load(str(path), device="cpu"), task)
+    try:
+        return PPO.load(str(path), device="cpu")
+    except Exception:  # zipfile, json and torch raise many kinds; the reason given is ours
+        raise CheckpointError(f"{str(path)!r} is an SB3 model (a PPO policy) that is truncated or "
+                              "damaged") from None
+
+
+def load_ppo_policy(path: str | Path, task: TaskConfig) -> Any:
+    """The shared policy of a saved ``ppo_shared.zip`` (or a PPO run folder), as the project's
+    policy callable; one line for a task whose observation the model does not fit."""
+    rates = trained_task(path).get("observe_rates")
+    if rates is not None and rates != task.observe_rates:
+        raise CheckpointError(
+            f"SB3 model {str(model_path(path))!r} was trained with observe_rates="
+            f"{str(rates).lower()}; the task has observe_rates={str(task.observe_rates).lower()}: "
+            "use the model's own task (leave out --task) or set observe_rates to match")
+    model = load_model(path)
+    shape = tuple(model.observation_space.shape)
+    if shape != (task.obs_dim,):
+        raise CheckpointError(
+            f"SB3 model {str(model_path(path))!r} observes {shape[0] if shape else 0} values; the "
+            f"task's pursuers observe {task.obs_dim} (n_pursuers={task.n_pursuers}, "
+            f"observe_rates={str(task.observe_rates).lower()}): use the model's own task")
+    return shared_policy(model, task)
