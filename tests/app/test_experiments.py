@@ -93,6 +93,29 @@ def test_the_time_model_steps_factor_by_learner_and_its_cap():
     assert _steps(replace(paper, task=replace(paper.task, max_steps=300))) == 300
 
 
+def test_every_learner_has_a_cost_model_and_the_estimates_follow_its_policies():
+    """One cost model per learner of training.learners; a unit evaluates each policy file its
+    learner keeps (MATD3: final and best, PPO: final) and its snapshots (PPO: none)."""
+    from dataclasses import replace
+
+    from mamtp.experiments.spec import LEARNER_COSTS, _eval_s, unit_cost_s
+    from training.learners import Learner
+
+    assert set(LEARNER_COSTS) == set(Learner)
+    sweep = figure_sweep(FIGURES["fig9"], PROFILES["quick"])
+    cells = {c.id: c for c in sweep.cells}
+    paper, ppo = cells["policy3,relative_speed=1.0"], cells["ppo,relative_speed=1.0"]
+    best, no_best = (replace(sweep, settings=replace(sweep.settings, evaluate_best=b))
+                     for b in (True, False))
+    s = sweep.settings
+    one_policy = _eval_s(paper, s.episodes_2d, s.episodes_3d, s.evaluate)
+    assert unit_cost_s(best, paper) - unit_cost_s(no_best, paper) == pytest.approx(one_policy)
+    assert unit_cost_s(best, ppo) == unit_cost_s(no_best, ppo)
+    assert LEARNER_COSTS[Learner.PPO].snapshots(ppo) == 0
+    assert LEARNER_COSTS[Learner.MATD3].snapshots(paper) == \
+        paper.train.episodes // paper.train.eval_every + 1
+
+
 # ---- the smoke profile of one figure, end to end through the command ----
 @needs_netns
 @pytest.mark.slow

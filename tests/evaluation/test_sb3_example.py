@@ -1,21 +1,24 @@
 """examples/sb3_ppo.py: PPO shared by the pursuers through SuperSuit and Stable-Baselines3 trains,
-bootstraps timeouts as truncations, and ends with the project's evaluation summary."""
+bootstraps timeouts as truncations, and ends with the project's evaluation summary; without the
+extra ``sb3`` it prints the install hint in one line."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
-pytest.importorskip("supersuit")
+from mamtp_mj.task import TaskConfig
+from training.ppo import sb3_missing
 
-from mamtp_mj.task import TaskConfig  # noqa: E402
-
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "sb3_ppo.py"
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLE = ROOT / "examples" / "sb3_ppo.py"
+needs_sb3 = pytest.mark.skipif(sb3_missing() is not None, reason="needs the extra sb3")
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +29,7 @@ def example():
     return module
 
 
+@needs_sb3
 @pytest.mark.slow
 def test_a_few_hundred_steps_train_save_and_print_the_summary(example, tmp_path, capsys):
     summary = example.main(["--timesteps", "300", "--envs", "2", "--n-steps", "32", "--batch-size", "64",
@@ -57,6 +61,7 @@ def test_the_default_task_is_the_papers(example):
     assert example.make_task(relative_speed=0.8).relative_speed == 0.8
 
 
+@needs_sb3
 def test_timeouts_reach_sb3_as_truncations_with_the_final_observation(example):
     vec = example.make_vec_env(TaskConfig(max_steps=4), envs=2)
     assert vec.num_envs == 6 and vec.get_attr("render_mode") == [None] * 6
@@ -75,6 +80,7 @@ def test_timeouts_reach_sb3_as_truncations_with_the_final_observation(example):
     assert not np.array_equal(per_copy[0], per_copy[1])  # copy k is reset with seed + k
 
 
+@needs_sb3
 def test_a_termination_is_not_a_truncation(example):
     vec = example.make_vec_env(TaskConfig(capture_radius=4.9), envs=1)  # every evader caught at once
     vec.seed(0)
@@ -85,6 +91,7 @@ def test_a_termination_is_not_a_truncation(example):
         assert info["outcome"] == "success" and info["TimeLimit.truncated"] is False
 
 
+@needs_sb3
 @pytest.mark.slow
 def test_wall_s_ends_training_at_the_wall_time_not_the_timesteps(example, capsys):
     summary = example.main(["--timesteps", "100000000", "--wall-s", "3", "--envs", "1",
@@ -101,3 +108,21 @@ def test_a_wall_time_that_is_not_positive_is_refused_in_one_line(example, capsys
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "--wall-s" in err and "positive" in err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("blocked", [("supersuit",),
+                                     ("stable_baselines3", "supersuit")])
+def test_without_the_extra_the_example_prints_the_install_hint_in_one_line(tmp_path, blocked):
+    out = tmp_path / "out"
+    block = "".join(f"sys.modules[{name!r}] = None; " for name in blocked)  # as if not installed
+    code = (f"import runpy, sys; {block}sys.argv = ['sb3_ppo.py', '--out', {str(out)!r}]; "
+            f"runpy.run_path({str(EXAMPLE)!r}, run_name='__main__')")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          timeout=120)
+    assert done.returncode == 2 and done.stdout == ""
+    err = done.stderr.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert err.startswith("sb3_ppo.py: error: the PPO learner needs ")
+    assert err.endswith("pip install -e .[sb3]") and all(name in err for name in blocked)
+    assert not out.exists()  # nothing written on refusal
