@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -59,25 +60,26 @@ def fresh_folder(run_dir: Path) -> None:
     run_dir.parent.mkdir(parents=True, exist_ok=True)
 
 
-class LearnerEntry:
+class LearnerEntry(ABC):
     """The interface every learner implements; the shared parts."""
 
     name: ClassVar[Learner]
     table: ClassVar[str]  # its settings table in a sweep ("train", "ppo")
     policies: ClassVar[Mapping[str, str]]  # role ("final", "best") -> file in a run folder
     run_files: ClassVar[tuple[str, ...]]  # the small files of a run folder
-    keeps_snapshots: ClassVar[bool]  # whether snapshots() can be non-empty
 
     def missing(self) -> str | None:
         """None when the learner can run here, else a one-line message (an install hint)."""
         return None
 
+    @abstractmethod
     def train(self, task: Mapping[str, Any], settings: Mapping[str, Any], runs: Sequence[Run],
               side_by_side: bool = True, progress: bool = False,
               tensorboard: bool = False) -> list[dict[str, Any]]:
         """Train (or finish training) every run; their run summaries, in order."""
         raise NotImplementedError
 
+    @abstractmethod
     def complete(self, summary: Mapping[str, Any], settings: Mapping[str, Any]) -> bool:
         """Whether a run summary says the training ``settings`` asked for is done."""
         raise NotImplementedError
@@ -103,14 +105,17 @@ class LearnerEntry:
         """(episode, file) of the policies saved during training, in order."""
         return []
 
+    @abstractmethod
     def recognizes(self, path: str | Path) -> bool:
         """Whether ``path`` (a policy file or a run folder) is in this learner's format."""
         raise NotImplementedError
 
+    @abstractmethod
     def trained_task(self, path: str | Path) -> dict[str, Any]:
         """The task table a policy file or run folder was trained on ({} if it keeps none)."""
         raise NotImplementedError
 
+    @abstractmethod
     def load_policy(self, path: str | Path, task: TaskConfig) -> Policy:
         """The deterministic policy of a policy file or run folder, for ``task`` (one-line
         ``ValueError`` for a missing, damaged or foreign file, or a task it does not fit)."""
@@ -125,7 +130,6 @@ class MATD3Learner(LearnerEntry):
     policies = {"final": "policy.pt", "best": "policy_best.pt"}
     run_files = ("config.toml", "metrics.csv", SUMMARY_FILE, "policy.pt", "policy_best.pt",
                  "returns.png", "steps.png")
-    keeps_snapshots = True
 
     def train(self, task: Mapping[str, Any], settings: Mapping[str, Any], runs: Sequence[Run],
               side_by_side: bool = True, progress: bool = False,
@@ -199,7 +203,6 @@ class PPOLearner(LearnerEntry):
     table = "ppo"
     policies = {"final": "ppo_shared.zip"}
     run_files = ("ppo_shared.zip", "ppo.toml", SUMMARY_FILE)
-    keeps_snapshots = False
 
     def missing(self) -> str | None:
         from training import ppo

@@ -59,6 +59,7 @@ def test_every_learner_has_one_entry_and_every_entry_is_a_learner():
 @pytest.mark.parametrize("name", list(Learner))
 def test_every_learner_implements_the_interface(name):
     entry = LEARNERS[name]
+    assert LearnerEntry.__abstractmethods__ == set(INTERFACE)
     for method in INTERFACE:
         assert getattr(type(entry), method) is not getattr(LearnerEntry, method), method
     assert entry.table in ("train", "ppo")
