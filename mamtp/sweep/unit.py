@@ -72,10 +72,10 @@ def train_unit(unit: Unit) -> dict[str, Any]:
 
 
 def train_cell(units: list[Unit]) -> list[dict[str, Any]]:
-    """Train the units of one cell; their run summaries, in order. A finished run is not
-    trained again. Side by side in this process (``side_by_side``, and more than one unit)
-    when none has started or all stopped at one checkpoint; else each alone (a fresh start or a
-    resume from its own checkpoint)."""
+    """Train the units of one cell with its learner; their run summaries, in order. A finished
+    run is not trained again. MATD3: side by side in this process (``side_by_side``, and more
+    than one unit) when none has started or all stopped at one checkpoint; else each alone (a
+    fresh start or a resume from its own checkpoint)."""
     done = [finished_run(u) for u in units]
     trained = iter(_train_units([u for u, s in zip(units, done, strict=True) if s is None]))
     return [s if s is not None else next(trained) for s in done]
