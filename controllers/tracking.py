@@ -35,8 +35,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from controllers.atomic import atomic_output
 from controllers.quad_model import STATE_DIM, QuadParams, hover_thrusts, quat_to_rot
-from mamtp_mj.files import atomic_output
 
 CMD_DIM = 15
 MEM_DIM = 6

@@ -14,8 +14,9 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
+from mamtp.cli_args import CliError, Parser, positive_int, seed_int
 from mamtp_mj.evaluation.scripted import SCRIPTED as SCRIPTED_POLICIES
 from mamtp_mj.evaluation.scripted import scripted_policy
 from mamtp_mj.files import check_output_dir, check_output_file
@@ -27,50 +28,7 @@ SCRIPTED = {name: entry.description for name, entry in SCRIPTED_POLICIES.items()
 BENCHMARKS = ("env2d", "train", "mujoco", "controller", "sweep")
 
 
-class CliError(Exception):
-    """A user error: printed as one line, exit code 2."""
-
-
-class _HelpWithDefaults(argparse.ArgumentDefaultsHelpFormatter):
-    """Help that shows each flag's default, except where there is none to show."""
-
-    def _get_help_string(self, action: argparse.Action) -> str | None:
-        if action.default is None or action.default is False or action.default == []:
-            return action.help
-        return super()._get_help_string(action)
-
-
-class Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line (no usage block) and whose help shows
-    every flag's default."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        kwargs.setdefault("formatter_class", _HelpWithDefaults)
-        super().__init__(*args, **kwargs)
-
-    def error(self, message: str) -> NoReturn:
-        raise CliError(message)
-
-
-# ---- argument types and groups ----
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{value} is not allowed: must be at least {minimum}")
-        return value
-
-    parse.__name__ = f"integer >= {minimum}"
-    return parse
-
-
-_positive_int = _int_at_least(1)
-_seed = _int_at_least(0)
-
-
+# ---- argument groups ----
 def _add_task_args(p: argparse.ArgumentParser,
                    none: str = "the checkpoint's own task, or the default 3v3 repulsive task at "
                                "relative speed 1.0, POLICY3") -> None:
@@ -324,8 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--sim", choices=["2d", "3d"], default="2d",
                     help="the 2D model or MuJoCo")
     _add_sensor_arg(ev)
-    ev.add_argument("--episodes", type=_positive_int, default=100, help="number of episodes")
-    ev.add_argument("--seed", type=_seed, default=0, help="evaluation seed (episode k of seed s "
+    ev.add_argument("--episodes", type=positive_int, default=100, help="number of episodes")
+    ev.add_argument("--seed", type=seed_int, default=0, help="evaluation seed (episode k of seed s "
                                                           "is the same start in 2D and 3D)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     _add_task_args(ev)
@@ -346,9 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(when given, it must match the run's own config)")
     tr.add_argument("--out", metavar="DIR", default=None,
                     help="run folder, new or empty (required unless --resume)")
-    tr.add_argument("--seed", type=_seed, default=None,
+    tr.add_argument("--seed", type=seed_int, default=None,
                     help="training seed (none: 0, or the run's own with --resume)")
-    tr.add_argument("--episodes", type=_positive_int, default=None,
+    tr.add_argument("--episodes", type=positive_int, default=None,
                     help="training episodes (none: the config's)")
     tr.add_argument("--resume", metavar="DIR", default=None,
                     help="continue the run in DIR from its last checkpoint")
@@ -362,8 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
                         description="The same policy on the same episode seeds in 2D and in "
                                     "MuJoCo: a table, sim2sim.json and sim2sim.png.")
     _add_policy_args(ss)
-    ss.add_argument("--episodes", type=_positive_int, default=20, help="episodes in each sim")
-    ss.add_argument("--seed", type=_seed, default=0, help="evaluation seed")
+    ss.add_argument("--episodes", type=positive_int, default=20, help="episodes in each sim")
+    ss.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
     _add_sensor_arg(ss)
     ss.add_argument("--out", metavar="DIR", default="runs/sim2sim",
                     help="folder for sim2sim.json and sim2sim.png")
@@ -380,8 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="top: the whole arena from above; chase: behind pursuer 0")
     re_.add_argument("--sim", choices=["3d", "2d"], default="3d",
                      help="MuJoCo (3d) or a matplotlib drawing of the 2D model (2d)")
-    re_.add_argument("--seed", type=_seed, default=0, help="evaluation seed")
-    re_.add_argument("--episode", type=_seed, default=0, help="episode index of that seed")
+    re_.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
+    re_.add_argument("--episode", type=seed_int, default=0, help="episode index of that seed")
     _add_sensor_arg(re_)
     _add_task_args(re_)
     re_.set_defaults(func=cmd_render)
@@ -393,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                       "[grid], [[cells]])")
     sw.add_argument("--out", metavar="DIR", default=None,
                     help="sweep folder (none: runs/sweeps/<sweep name>); a rerun resumes it")
-    sw.add_argument("--workers", type=_positive_int, default=None,
+    sw.add_argument("--workers", type=positive_int, default=None,
                     help="local Ray worker CPUs (none: the machine's cores)")
     sw.add_argument("--address", metavar="ADDR", default=None,
                     help="a running Ray cluster (or RAY_ADDRESS); none: a local Ray for this sweep, "
@@ -406,8 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     de = sub.add_parser("demo", help="the shipped policy in 2D and MuJoCo: table, JSON, PNG, video",
                         description="The main job: the shipped policy in 2D and in MuJoCo (rtk "
                                     "sensors), the sim-to-sim table, JSON, PNG and a video.")
-    de.add_argument("--episodes", type=_positive_int, default=10, help="episodes in each sim")
-    de.add_argument("--seed", type=_seed, default=0, help="evaluation seed")
+    de.add_argument("--episodes", type=positive_int, default=10, help="episodes in each sim")
+    de.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
     de.add_argument("--out", metavar="DIR", default="demo", help="output folder")
     de.set_defaults(func=cmd_demo)
 

@@ -1,45 +1,28 @@
 """Files: atomic writes and up-front checks that an output place can be written.
 
-The bottom of the tree: it imports nothing of the project, and every layer may use it
-(``controllers`` included, for its compiled libraries).
-
-Every file the project writes goes through :func:`atomic_output` (or its two shorthands): the
-data lands in a temporary file beside the target, which then replaces the target in one
-``os.replace``, so a reader never sees a partial file, even after a crash or a Ctrl-C.
+The lowest layer of ``mamtp_mj`` (it imports only :mod:`controllers.atomic`); every layer above
+the controllers writes through it. Every file the project writes goes through
+:func:`atomic_output` (or its shorthands here): the data lands in a temporary file beside the
+target, which then replaces the target in one ``os.replace``, so a reader never sees a partial
+file, even after a crash or a Ctrl-C. :func:`atomic_output` itself lives in
+:mod:`controllers.atomic`, the bottom of the tree, so that the controllers' compiled libraries
+use the same helper without importing upward.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from controllers.atomic import atomic_output
+
+__all__ = ["OutputError", "atomic_output", "check_output_dir", "check_output_file", "save_figure",
+           "write_bytes_atomic", "write_text_atomic"]
 
 
 class OutputError(ValueError):
     """An output path that cannot be written (the message is one line)."""
-
-
-@contextlib.contextmanager
-def atomic_output(path: str | Path, mode: int = 0o644) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` to write to; on success it replaces ``path``.
-
-    The temporary name keeps the suffix (``.png``, ``.mp4``), so that writers which pick the
-    format from the name still work. On an exception the temporary file is removed and
-    ``path`` is left as it was. ``mode``: the file's permission bits.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.chmod(tmp, mode)  # mkstemp makes 0600
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mamtp.cli_args import positive_int
 from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Profile, baseline_cost_s, unit_cost_s
 from mamtp.sweep.ppo import sb3_missing
 from mamtp.sweep.spec import Learner, Sweep, parse_seeds
@@ -34,8 +35,6 @@ class ExperimentError(ValueError):
 
 def add_parser(sub: Any) -> None:
     """Register ``mamtp experiment`` on the command line's subparsers."""
-    from mamtp.cli import _positive_int
-
     p = sub.add_parser("experiment", help="the paper's Figures 7 to 12 in 2D and MuJoCo (sweeps)",
                        description="Run the sweep of each figure (configs/experiments/fig<N>.toml, "
                                    "resumable) under a profile, then draw figN.png, figN.md and "
@@ -46,7 +45,7 @@ def add_parser(sub: Any) -> None:
                         "cores; paper: the paper's training budget (for a Ray cluster)")
     p.add_argument("--seeds", metavar="0,1,2", default=None,
                    help="training seeds (none: the profile's; smoke 0, else 0,1,2)")
-    p.add_argument("--workers", type=_positive_int, default=None,
+    p.add_argument("--workers", type=positive_int, default=None,
                    help="local Ray worker CPUs (none: the machine's cores)")
     p.add_argument("--address", metavar="ADDR", default=None,
                    help="a running Ray cluster (or RAY_ADDRESS); none: a local Ray, without its "

@@ -1,11 +1,15 @@
-"""The tree reads bottom to top as the layers, and no import runs upward.
+"""The tree reads bottom to top as the layers, no import runs upward, and no imports form a cycle.
 
-``mamtp_mj.files`` (atomic writes) <- ``controllers`` <- ``mamtp_mj.config`` <- ``mamtp_mj.task``
-<- ``mamtp_mj.rules`` <- ``mamtp_mj.sim2d`` <- ``mamtp_mj.sim3d`` <- ``mamtp_mj.evaluation`` (and
-the PettingZoo adapter, and the package facade ``mamtp_mj``) <- ``training`` <- ``mamtp``
-(command line, benchmarks, studies).
-A module may import its own layer and the layers below it, never one above; function-local
-(lazy) imports count too.
+``controllers`` (``controllers.atomic``, the atomic write, at its bottom) <- ``mamtp_mj.files``
+<- ``mamtp_mj.config`` <- ``mamtp_mj.task`` <- ``mamtp_mj.rules`` <- ``mamtp_mj.sim2d`` <-
+``mamtp_mj.sim3d`` <- ``mamtp_mj.evaluation`` (and the PettingZoo adapter, and the package facade
+``mamtp_mj``) <- ``training`` <- ``mamtp`` (command line, benchmarks, studies).
+A module may import its own layer and the layers below it, never one above. Within a layer the
+modules' imports form no cycle. Function-local (lazy) imports count for both rules: a lazy
+import still runs the imported module, and a pair of modules that import each other, lazily or
+not, is one module in two files. The edges are the modules an import statement names; the
+parent packages Python also runs on the way are not edges of their own.
+The tests only read the source tree; the probes parse source text given with a module name.
 """
 
 from __future__ import annotations
@@ -19,8 +23,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 # (module prefix, layer); the longest matching prefix decides
 LAYERS = {
-    "mamtp_mj.files": 0,  # atomic writes: imports nothing of the project, used by every layer
-    "controllers": 1,
+    "controllers": 0,  # controllers.atomic: the atomic write, used by every layer
+    "mamtp_mj.files": 1,  # writers and output checks on controllers.atomic
     "mamtp_mj.config": 2,
     "mamtp_mj.task": 3,
     "mamtp_mj.rules": 4,
@@ -51,8 +55,15 @@ def module_name(path: Path) -> str:
 
 def imported_modules(path: Path) -> list[tuple[int, str]]:
     """(line, dotted module) of every import in the file, submodules of ``from X import y`` included."""
-    tree = ast.parse(path.read_text(), filename=str(path))
-    package = module_name(path) if path.name == "__init__.py" else module_name(path).rpartition(".")[0]
+    return imports_of(path.read_text(), module_name(path), path.name == "__init__.py", str(path))
+
+
+def imports_of(source: str, module: str, is_package: bool = False,
+               filename: str = "<probe>") -> list[tuple[int, str]]:
+    """(line, dotted module) of every import in ``source``, the text of the module ``module``
+    (a package's ``__init__`` when ``is_package``); relative imports resolved against it."""
+    tree = ast.parse(source, filename=filename)
+    package = module if is_package else module.rpartition(".")[0]
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -64,9 +75,43 @@ def imported_modules(path: Path) -> list[tuple[int, str]]:
                 base = ".".join([*anchor, base] if base else anchor)
             out.append((node.lineno, base))
             out += [(node.lineno, f"{base}.{alias.name}") for alias in node.names
-                    if (ROOT / Path(*f"{base}.{alias.name}".split("."))).with_suffix(".py").exists()
-                    or (ROOT / Path(*f"{base}.{alias.name}".split("."))).is_dir()]
+                    if _is_project_module(f"{base}.{alias.name}")]
     return out
+
+
+def _is_project_module(dotted: str) -> bool:
+    where = ROOT / Path(*dotted.split("."))
+    return where.with_suffix(".py").exists() or where.is_dir()
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` (module -> the modules it imports) as ``[a, b, ..., a]``,
+    or None when it has none. A depth-first search without recursion; edges to modules outside
+    the graph are ignored."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    for root in sorted(graph):
+        if root in state:
+            continue
+        path, stack = [root], [iter(sorted(graph[root]))]
+        state[root] = 1
+        while stack:
+            nxt = next(stack[-1], None)
+            if nxt is None:
+                state[path.pop()] = 2
+                stack.pop()
+            elif nxt in graph and state.get(nxt) == 1:
+                return path[path.index(nxt):] + [nxt]
+            elif nxt in graph and nxt not in state:
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append(iter(sorted(graph[nxt])))
+    return None
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Every project module -> the project modules it imports (itself left out)."""
+    files = {module_name(p): p for p in project_files()}
+    return {m: {t for _, t in imported_modules(p) if t in files and t != m} for m, p in files.items()}
 
 
 def project_files() -> list[Path]:
@@ -103,11 +148,52 @@ def test_layer_of_matches_the_longest_prefix(module, layer):
     assert layer_of(module) == layer
 
 
+PROBE = "def f():\n    from training.run import train\n    return train\n"
+
+
 def test_an_upward_import_is_caught():
-    probe = ROOT / "mamtp_mj" / "rules" / "_layering_probe.py"
-    probe.write_text("def f():\n    from training.run import train\n    return train\n")
-    try:
-        found = [t for _, t in imported_modules(probe) if (layer_of(t) or 0) > layer_of("mamtp_mj.rules")]
-    finally:
-        probe.unlink()
+    """A lazy import of the trainer from the rules' layer is found, with nothing written."""
+    found = [t for _, t in imports_of(PROBE, "mamtp_mj.rules._layering_probe")
+             if (layer_of(t) or 0) > layer_of("mamtp_mj.rules")]
     assert found == ["training.run"]
+
+
+def test_relative_imports_resolve_against_the_given_module():
+    source = "from . import events\nfrom ..task import TaskConfig\n"
+    assert [t for _, t in imports_of(source, "mamtp_mj.rules.probe")] == [
+        "mamtp_mj.rules", "mamtp_mj.rules.events", "mamtp_mj.task"]
+    assert [t for _, t in imports_of("from . import events\n", "mamtp_mj.rules", is_package=True)] == [
+        "mamtp_mj.rules", "mamtp_mj.rules.events"]
+
+
+def test_the_import_graph_has_no_cycle():
+    cycle = find_cycle(import_graph())
+    assert cycle is None, "modules that import each other: " + " -> ".join(cycle or [])
+
+
+@pytest.mark.parametrize("graph, cycle", [
+    ({"a": {"b"}, "b": {"c"}, "c": set()}, None),
+    ({"a": {"b", "c"}, "b": {"c"}, "c": set()}, None),  # a diamond is no cycle
+    ({"a": {"b"}, "b": {"a"}}, ["a", "b", "a"]),
+    ({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}, ["a", "b", "c", "a"]),
+    ({"x": {"y"}, "y": {"z"}, "z": {"y"}}, ["y", "z", "y"]),
+    ({"a": {"numpy"}, "numpy": set()} | {"b": {"torch"}}, None),  # outside the graph: ignored
+])
+def test_find_cycle_on_made_up_graphs(graph, cycle):
+    assert find_cycle(graph) == cycle
+
+
+def test_find_cycle_on_a_long_chain_closed_at_its_end():
+    """Deep graphs need no recursion; the cycle returned closes on the module it starts from."""
+    n = 5000
+    graph = {f"m{i:05d}": {f"m{i + 1:05d}"} for i in range(n)} | {f"m{n:05d}": {"m02500"}}
+    cycle = find_cycle(graph)
+    assert cycle is not None and cycle[0] == cycle[-1] == "m02500" and len(cycle) == n - 2500 + 2
+
+
+def test_the_cli_cycle_of_old_would_be_caught():
+    """The pair that used to import each other (lazily, both ways) is a cycle to the detector."""
+    edges = {m: {t for _, t in imports_of(src, m)} for m, src in [
+        ("mamtp.cli", "def build():\n    from mamtp.experiments.run import add_parser\n"),
+        ("mamtp.experiments.run", "def add_parser():\n    from mamtp.cli import _positive_int\n")]}
+    assert find_cycle(edges) == ["mamtp.cli", "mamtp.experiments.run", "mamtp.cli"]
