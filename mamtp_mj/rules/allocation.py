@@ -31,6 +31,7 @@ pair in row-major order); POLICY3 returns one of the optimal maps (which one is 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import cache
 from itertools import permutations
 
@@ -38,6 +39,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from mamtp_mj.task import Allocation
+
+Strategy = Callable[[np.ndarray, np.ndarray, int, "np.random.Generator | None"], np.ndarray]
 
 _INF = np.inf
 _DESCENT_STEPS = 3  # LSA re-solves under a shrinking threshold before switching to bisection
@@ -92,12 +95,16 @@ def _check_distances(dist: np.ndarray, alive: np.ndarray) -> tuple[np.ndarray, n
 
 
 def _strategy(strategy: str | Allocation) -> Allocation:
+    """The strategy named ``strategy``, one with an entry in :data:`STRATEGIES`; else a one-line
+    ValueError naming it."""
     try:
-        return Allocation(strategy)
+        kind = Allocation(strategy)
     except ValueError:
-        allowed = [a.value for a in Allocation]
-        msg = f"unknown allocation strategy {strategy!r}; expected one of {allowed}"
-        raise ValueError(msg) from None
+        kind = None
+    if kind not in STRATEGIES:
+        allowed = [a.value for a in Allocation if a in STRATEGIES]
+        raise ValueError(f"unknown allocation strategy {strategy!r}; expected one of {allowed}")
+    return kind
 
 
 # ---------------------------------------------------------------- public API
@@ -152,16 +159,7 @@ def _allocate_checked(
     b, n, m = d.shape
     if n == 0 or m == 0 or b == 0:
         return np.full((b, n), -1, dtype=np.int64)
-    if kind is Allocation.POLICY1:
-        out = _policy1(d, alive)
-    elif kind is Allocation.POLICY2:
-        out = _policy2(d, alive)
-    elif kind is Allocation.POLICY3:
-        out = _policy3(d, alive)
-    elif kind is Allocation.FOCUS:
-        out = _focus(d, alive)
-    else:  # policy3-sample, policy3-no
-        out = _policy3_sample(d, alive, int(samples), rng)
+    out = STRATEGIES[kind](d, alive, samples, rng)
     out[~alive.any(axis=1)] = -1
     return out
 
@@ -493,3 +491,31 @@ def _enumerate(d: np.ndarray) -> np.ndarray:
         k = _best_map(part, np.broadcast_to(maps, (len(part),) + maps.shape))
         out[s : s + chunk] = maps[k]
     return out
+
+
+# ---------------------------------------------------------------- the registry
+
+
+def _unsampled(rule: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Strategy:
+    """A strategy that draws nothing: ``samples`` and ``rng`` are not used."""
+    def run(d: np.ndarray, alive: np.ndarray, samples: int, rng: np.random.Generator | None) -> np.ndarray:
+        return rule(d, alive)
+
+    run.__name__ = rule.__name__
+    return run
+
+
+def _sampled(d: np.ndarray, alive: np.ndarray, samples: int, rng: np.random.Generator | None) -> np.ndarray:
+    """The sampled POLICY3 (``samples`` and ``rng`` checked by the caller)."""
+    return _policy3_sample(d, alive, int(samples), rng)
+
+
+# every Allocation -> its rule on distances [B, n, m] and alive [B, m], given samples and rng
+STRATEGIES: dict[Allocation, Strategy] = {
+    Allocation.POLICY1: _unsampled(_policy1),
+    Allocation.POLICY2: _unsampled(_policy2),
+    Allocation.POLICY3: _unsampled(_policy3),
+    Allocation.POLICY3_SAMPLE: _sampled,
+    Allocation.FOCUS: _unsampled(_focus),
+    Allocation.POLICY3_NO: _sampled,  # the same draw; the name marks other task defaults
+}

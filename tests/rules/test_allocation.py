@@ -416,3 +416,23 @@ def test_policy3_no_allocates_as_policy3_sample():
     assert np.array_equal(*same)
     with pytest.raises(ValueError, match="policy3-no needs a numpy.random.Generator"):
         allocate("policy3-no", p, t, alive)
+
+
+def test_every_allocation_has_exactly_one_registry_entry():
+    assert set(alloc.STRATEGIES) == set(Allocation)
+
+
+@pytest.mark.parametrize("name", ["policy4", "POLICY3", "", "policy3 "])
+def test_an_unknown_strategy_is_one_line_naming_it(name):
+    d, al = np.ones((1, 2, 2)), np.ones((1, 2), bool)
+    with pytest.raises(ValueError, match=r"unknown allocation strategy") as info:
+        allocate_from_distances(name, d, al)
+    assert repr(name) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_strategy_without_a_registry_entry_is_refused_not_run_as_another(monkeypatch):
+    """Dispatch is exhaustive: a strategy missing from the registry is an error, never the
+    sampled POLICY3 (the old ``else``)."""
+    monkeypatch.delitem(alloc.STRATEGIES, Allocation.FOCUS)
+    with pytest.raises(ValueError, match=r"unknown allocation strategy 'focus'"):
+        allocate_from_distances("focus", np.ones((1, 2, 2)), np.ones((1, 2), bool))

@@ -17,7 +17,14 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import mamtp_mj.sim2d.pursuit2d as pursuit2d_module
-from mamtp_mj.rules.evaders import evader_start, evader_step, path_radii, repulsive_direction
+from mamtp_mj.rules.evaders import (
+    EVADER_PATHS,
+    evader_start,
+    evader_step,
+    path_radii,
+    path_rule,
+    repulsive_direction,
+)
 from mamtp_mj.rules.motion import (
     apf_repulsion,
     clamp_to_arena,
@@ -26,7 +33,7 @@ from mamtp_mj.rules.motion import (
     wrap_angle,
 )
 from mamtp_mj.sim2d.pursuit2d import Pursuit2D
-from mamtp_mj.task import TaskConfig
+from mamtp_mj.task import EvaderPath, TaskConfig
 
 TASK = TaskConfig(n_pursuers=3, n_evaders=3)
 coords = st.floats(-4.9, 4.9, allow_nan=False)
@@ -446,3 +453,27 @@ def test_captured_targets_are_never_assigned(strategy, team):
         if not env.active.any():
             break
     assert captured_some  # the check above was exercised with captured targets present
+
+
+def test_every_evader_path_has_exactly_one_registry_entry():
+    assert set(EVADER_PATHS) == set(EvaderPath)
+
+
+def test_an_unknown_evader_path_is_one_line_naming_it():
+    with pytest.raises(ValueError, match=r"unknown evader_path 'spiral'; expected one of") as info:
+        path_rule("spiral")
+    assert "\n" not in str(info.value)
+
+
+def test_a_path_without_a_registry_entry_is_refused_not_run_as_a_circle(monkeypatch):
+    """Dispatch is exhaustive: a path missing from the registry is an error, never the circle
+    path (the old ``else``)."""
+    monkeypatch.delitem(EVADER_PATHS, EvaderPath.CONCENTRIC)
+    task = TASK.replace(evader_path="concentric", n_evaders=2)
+    with pytest.raises(ValueError, match=r"unknown evader_path 'concentric'"):
+        evader_step(np.zeros((2, 2)), np.ones(2, bool), np.ones((3, 2)), np.ones(2), task)
+
+
+def test_a_repulsive_task_has_no_path_circle():
+    with pytest.raises(ValueError, match=r"evader_path 'repulsive' has no circle"):
+        path_radii(TASK.replace(evader_path="repulsive"))
