@@ -24,7 +24,7 @@ from mamtp_mj.sim3d.sensors import PRESETS as SENSOR_PRESETS
 from mamtp_mj.task import TaskConfig, TaskError, load_task, parse_overrides, task_from_dict
 
 EXIT_BAD_INPUT = 2
-SCRIPTED = {name: entry.description for name, entry in SCRIPTED_POLICIES.items()}
+SCRIPTED = {name.value: entry.description for name, entry in SCRIPTED_POLICIES.items()}
 BENCHMARKS = ("env2d", "train", "mujoco", "controller", "sweep")
 
 

@@ -67,6 +67,7 @@ from typing import Any
 
 from mamtp.sweep.ppo import PPO_FIELDS, PPO_TABLE, PPOConfig
 from mamtp_mj.config import ConfigError, Table
+from mamtp_mj.evaluation.scripted import Baseline  # the scripted baselines: one list of names
 from mamtp_mj.sim3d.sensors import SensorPreset
 from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
 from training.config import TRAIN_FIELDS, TrainConfig, load_config
@@ -81,14 +82,6 @@ class Sim(StrEnum):
 
     TWO_D = "2d"
     THREE_D = "3d"
-
-
-class Baseline(StrEnum):
-    """Scripted policies evaluated on the same episodes as the trained ones."""
-
-    PURSUIT = "pursuit"
-    PN = "pn"
-    ENCIRCLE = "encircle"  # beyond the paper: for evaders faster than the pursuers
 
 
 class Learner(StrEnum):

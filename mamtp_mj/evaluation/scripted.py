@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -234,6 +235,15 @@ def encircle_policy(task: TaskConfig, gains: EncircleGains = ENCIRCLE) -> Policy
     return policy
 
 
+class Baseline(StrEnum):
+    """The scripted policies by name (``mamtp eval --policy``, a sweep's ``baselines``): the one
+    list of their names; :data:`SCRIPTED` holds one entry for each."""
+
+    PURSUIT = "pursuit"
+    PN = "pn"
+    ENCIRCLE = "encircle"  # beyond the paper: for evaders faster than the pursuers
+
+
 class Scripted(NamedTuple):
     """A scripted policy by name: its maker, whether it reads the rate entries, its name."""
 
@@ -242,17 +252,26 @@ class Scripted(NamedTuple):
     description: str
 
 
-SCRIPTED: dict[str, Scripted] = {
-    "pursuit": Scripted(pure_pursuit_policy, False, "scripted pure pursuit"),
-    "pn": Scripted(proportional_navigation_policy, True, "scripted proportional navigation"),
-    "encircle": Scripted(encircle_policy, True, "scripted encircle"),
+SCRIPTED: dict[Baseline, Scripted] = {
+    Baseline.PURSUIT: Scripted(pure_pursuit_policy, False, "scripted pure pursuit"),
+    Baseline.PN: Scripted(proportional_navigation_policy, True, "scripted proportional navigation"),
+    Baseline.ENCIRCLE: Scripted(encircle_policy, True, "scripted encircle"),
 }
 
 
-def scripted_policy(name: str, task: TaskConfig) -> tuple[Policy, TaskConfig]:
-    """The scripted policy ``name`` (a key of :data:`SCRIPTED`) and the task it runs on: the
-    given one, with ``observe_rates`` turned on where the policy reads the rates."""
-    entry = SCRIPTED[name]
+def scripted_entry(name: str | Baseline) -> Scripted:
+    """The entry of :data:`SCRIPTED` named ``name``; an unknown name is a one-line ValueError."""
+    try:
+        return SCRIPTED[Baseline(name)]
+    except (ValueError, KeyError):
+        allowed = [b.value for b in Baseline if b in SCRIPTED]
+        raise ValueError(f"unknown scripted policy {str(name)!r}; expected one of {allowed}") from None
+
+
+def scripted_policy(name: str | Baseline, task: TaskConfig) -> tuple[Policy, TaskConfig]:
+    """The scripted policy ``name`` (a :class:`Baseline`) and the task it runs on: the given
+    one, with ``observe_rates`` turned on where the policy reads the rates."""
+    entry = scripted_entry(name)
     if entry.needs_rates and not task.observe_rates:
         task = task.replace(observe_rates=True)
     return entry.make(task), task
