@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from mamtp.cli_args import CliError, Parser, positive_int, seed_int
+from mamtp.cli_train import config_with_train, split_overrides
+from mamtp.refusal import no_new_folders_on_refusal
 from mamtp_mj.evaluation.scripted import SCRIPTED as SCRIPTED_POLICIES
 from mamtp_mj.evaluation.scripted import scripted_policy
 from mamtp_mj.files import check_output_dir, check_output_file
@@ -26,16 +28,20 @@ from mamtp_mj.task import TaskConfig, TaskError, load_task, parse_overrides, tas
 EXIT_BAD_INPUT = 2
 SCRIPTED = {name.value: entry.description for name, entry in SCRIPTED_POLICIES.items()}
 BENCHMARKS = ("env2d", "train", "mujoco", "controller", "sweep")
+REFUSALS = (TaskError, CliError, ValueError, OSError)  # bad input: one line, exit code 2
 
 
 # ---- argument groups ----
+TASK_SET_HELP = "override one task field (repeatable), e.g. --set relative_speed=0.9"
+
+
 def _add_task_args(p: argparse.ArgumentParser,
                    none: str = "the checkpoint's own task, or the default 3v3 repulsive task at "
-                               "relative speed 1.0, POLICY3") -> None:
+                               "relative speed 1.0, POLICY3", set_help: str = TASK_SET_HELP) -> None:
     p.add_argument("--task", metavar="CONFIG", default=None,
                    help=f"task TOML file or preset name from configs/ (none: {none})")
     p.add_argument("--set", dest="overrides", metavar="FIELD=VALUE", action="append", default=[],
-                   help="override one task field (repeatable), e.g. --set relative_speed=0.9")
+                   help=set_help)
 
 
 def _add_policy_args(p: argparse.ArgumentParser) -> None:
@@ -168,9 +174,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def train_task_overrides(task_source: str | None, overrides: Sequence[str]) -> dict[str, Any]:
     """The task fields ``mamtp train`` puts over the config's ``[task]`` table: every field of
-    ``--task`` (when given), then the ``--set`` fields."""
+    ``--task`` (when given), then the ``--set`` task fields (``train.FIELD`` items left out)."""
     fields = {} if task_source is None else load_task(task_source).to_dict()
-    return {**fields, **parse_overrides(overrides)}
+    return {**fields, **parse_overrides(split_overrides(overrides)[0])}
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -178,13 +184,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.config is None and args.resume is None:
         raise CliError("give a training CONFIG (e.g. configs/train/3v3_dao_matd3.toml) or --resume DIR")
+    config = args.config if args.config is not None else Path(args.resume) / "config.toml"
+    _, train_fields = split_overrides(args.overrides)
+    task_overrides = train_task_overrides(args.task, args.overrides) or None
+    config = config_with_train(config, train_fields)
     if args.out is not None and args.resume is None:
         check_output_dir(args.out, "--out")
-    config = args.config if args.config is not None else Path(args.resume) / "config.toml"
     seed = 0 if args.seed is None else args.seed
     summary = train(config, out_dir=args.out, seed=seed, episodes=args.episodes,
-                    resume=args.resume, device=args.device,
-                    task_overrides=train_task_overrides(args.task, args.overrides) or None,
+                    resume=args.resume, device=args.device, task_overrides=task_overrides,
                     tensorboard=args.tensorboard)
     print(json.dumps(summary, indent=2, default=str))
     return 0
@@ -313,7 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", default="cpu", help="torch device for the networks (cpu, cuda)")
     tr.add_argument("--tensorboard", action="store_true",
                     help="also log every evaluation to TensorBoard in DIR/tensorboard")
-    _add_task_args(tr, none="the config's [task] table; given, every field of it replaces the table's")
+    _add_task_args(tr, none="the config's [task] table; given, every field of it replaces the table's",
+                   set_help="override a task FIELD (or task.FIELD) or a train.FIELD of the config "
+                            "(repeatable), e.g. --set relative_speed=0.9 --set train.gamma=0.99")
     tr.set_defaults(func=cmd_train)
 
     ss = sub.add_parser("sim2sim", help="the same episodes in 2D and in MuJoCo, side by side",
@@ -375,6 +385,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _outputs(args: argparse.Namespace) -> list[str]:
+    """Where the command writes (``--out``; a sweep or experiment without one: ``runs/``)."""
+    out = getattr(args, "out", None)
+    if out is not None:
+        return [out]
+    return ["runs"] if args.command in ("sweep", "experiment") else []
+
+
 def _fail(command: str, message: str) -> int:
     """Print one error line (``mamtp COMMAND: error: ...``); the exit code for bad input."""
     prefix = f"mamtp {command}" if command else "mamtp"
@@ -389,8 +407,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as exc:
         return _fail(next((a for a in argv if not a.startswith("-")), ""), str(exc))
     try:
-        return int(args.func(args) or 0)
-    except (TaskError, CliError, ValueError, OSError) as exc:
+        with no_new_folders_on_refusal(_outputs(args), REFUSALS):
+            return int(args.func(args) or 0)
+    except REFUSALS as exc:
         if os.environ.get("MAMTP_DEBUG"):  # the full traceback, for developers
             raise
         return _fail(args.command, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import deque
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -10,7 +11,7 @@ from gymnasium import logger, spaces
 from pettingzoo import ParallelEnv
 
 from mamtp_mj.rules.events import OUTCOME_NAMES, Outcome
-from mamtp_mj.task import RATE_ENTRIES, TaskConfig
+from mamtp_mj.task import RATE_ENTRIES, TaskConfig, load_task
 
 OBS_BOUND = 2.0  # every paper observation entry lies in [-2, 2]: lengths over R, angles over pi
 RENDER_MODES = ("rgb_array",)
@@ -54,7 +55,7 @@ class PursuitParallelEnv(ParallelEnv):
 
     metadata = {"name": "mamtp_pursuit_v0", "render_modes": list(RENDER_MODES), "render_fps": 10}
 
-    def __init__(self, task: TaskConfig | None = None, seed: int | None = None, sim: str = "2d",
+    def __init__(self, task: TaskConfig | str | Path | None = None, seed: int | None = None, sim: str = "2d",
                  render_mode: str | None = None, render_size: tuple[int, int] = (640, 480),
                  camera: str = "top", **sim_kwargs: Any) -> None:
         if sim not in ("2d", "3d"):
@@ -64,7 +65,7 @@ class PursuitParallelEnv(ParallelEnv):
                              f"{', '.join(repr(m) for m in RENDER_MODES)}")
         if camera not in ("top", "chase"):
             raise ValueError(f"camera={camera!r} is not allowed: 'top' or 'chase'")
-        self.task = task or TaskConfig()
+        self.task = _task_of(task)
         self.sim = sim
         self.render_mode = render_mode
         self.render_size = (int(render_size[0]), int(render_size[1]))
@@ -148,11 +149,7 @@ class PursuitParallelEnv(ParallelEnv):
             raise ValueError(f"no action for agents {missing}; expected one for each of {self.agents}")
         act = np.zeros((1, len(self.possible_agents)))
         for i, a in enumerate(self.possible_agents):
-            value = np.asarray(actions[a], dtype=np.float64)
-            if value.size != 1:
-                raise ValueError(f"the action of {a} has shape {value.shape}: one value (shape (1,)) "
-                                 "is expected")
-            act[0, i] = value.reshape(-1)[0]
+            act[0, i] = _one_action(a, actions[a])[0]
         return act
 
     def step(self, actions: dict[str, Any]):
@@ -202,6 +199,37 @@ class PursuitParallelEnv(ParallelEnv):
         if self._view is not None:
             self._view.close()
             self._view = None
+
+
+def _task_of(task: TaskConfig | str | Path | None) -> TaskConfig:
+    """The task given: a :class:`TaskConfig`, a task TOML file or a preset name (as the command
+    line's ``--task``), or None for the default task; anything else is a one-line ValueError."""
+    if task is None:
+        return TaskConfig()
+    if isinstance(task, TaskConfig):
+        return task
+    if isinstance(task, (str, Path)):
+        return load_task(task)  # a TaskError (a ValueError) naming a missing file or preset
+    raise ValueError(f"task={task!r:.60} is not allowed: a TaskConfig, a task TOML file or a "
+                     "preset name (configs/)")
+
+
+def _one_action(agent: str, action: Any) -> np.ndarray:
+    """``action`` as a float64 array of shape (1,), the action space's; None, a value that is
+    not a number, or another shape (a bare float, (1, 1)) is a one-line ValueError naming the
+    agent (NaN and infinity are the simulator's to refuse)."""
+    if action is None:
+        raise ValueError(f"the action of {agent} is None: one value in [-1, 1] of shape (1,) "
+                         "is expected")
+    try:
+        value = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"the action of {agent} is not a number ({type(action).__name__} "
+                         f"{action!r:.40}): one value in [-1, 1] of shape (1,) is expected") from None
+    if value.shape != (1,):
+        raise ValueError(f"the action of {agent} has shape {value.shape}: one value in [-1, 1] "
+                         "of shape (1,) is expected")
+    return value
 
 
 def _trail_steps(task: TaskConfig) -> int:
@@ -258,11 +286,13 @@ class _View3D:
         self.video.close()
 
 
-def parallel_env(task: TaskConfig | None = None, seed: int | None = None, sim: str = "2d",
+def parallel_env(task: TaskConfig | str | Path | None = None, seed: int | None = None, sim: str = "2d",
                  render_mode: str | None = None, **sim_kwargs: Any) -> PursuitParallelEnv:
     """A PettingZoo ``ParallelEnv`` of one pursuit environment, agents ``pursuer_0`` ...
 
-    ``task``: the task (``TaskConfig()``, the paper's 3v3 repulsive task, when None).
+    ``task``: the task: a :class:`~mamtp_mj.task.TaskConfig`, a task TOML file or a preset name
+    from ``configs/`` (as ``mamtp eval --task``), or None for ``TaskConfig()``, the paper's 3v3
+    repulsive task; an unknown name is a one-line ValueError.
     ``seed``: the seed of its random stream (fresh OS entropy when None); ``reset(seed=s)``
     reseeds, and copies draw their own episodes (see :class:`PursuitParallelEnv`).
     ``sim``: which simulator steps it:

@@ -282,16 +282,28 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise TaskError(f"{p}: not valid TOML: {exc}") from None
 
 
+def _check_task_file(raw: dict[str, Any], path: str | Path) -> None:
+    """Refuse a TOML that is not a task file: keys beside a ``[task]`` table, or tables (a
+    training file's ``[train]``, a sweep's ``[sweep]``) among top-level task keys."""
+    other = [k for k in raw if k != "task"] if "task" in raw else [
+        k for k, v in raw.items() if isinstance(v, dict)]
+    if other:
+        raise TaskError(f"{str(path)!r} is not a task file: it has {', '.join(map(repr, other))} "
+                        "beside the task's keys (give a task TOML or a preset name)")
+
+
 def load_task(path: str | Path | None = None, overrides: Iterable[str] = ()) -> TaskConfig:
     """The task of a TOML file (or the default task when ``path`` is None) with ``--set`` overrides.
 
-    A file may hold the task's keys at top level or in a ``[task]`` table.
+    A file holds the task's keys at top level or in a ``[task]`` table, and nothing else: a
+    training or sweep file (other tables beside ``[task]``) is refused in one line.
     """
     data: dict[str, Any] = {}
     source = "default task"
     if path is not None:
         raw = read_toml(path)
-        data = dict(raw.get("task", raw)) if "task" in raw else raw
+        _check_task_file(raw, path)
+        data = dict(raw["task"]) if "task" in raw else raw
         source = str(path)
     data.update(parse_overrides(overrides))
     return task_from_dict(data, source=source)

@@ -68,6 +68,59 @@ def test_unknown_agents_and_ill_shaped_actions_are_refused():
     assert env.agents == env.possible_agents
 
 
+@pytest.mark.parametrize(("action", "shown"), [
+    (None, "is None"),
+    (0.3, "has shape ()"),
+    (np.float32(0.3), "has shape ()"),
+    (np.array([[0.3]]), r"has shape \(1, 1\)"),
+    (np.zeros(0), r"has shape \(0,\)"),
+    ([0.1, 0.2], r"has shape \(2,\)"),
+    ("fast", "is not a number"),
+    ({"turn": 0.1}, "is not a number"),
+])
+def test_a_none_or_ill_shaped_action_is_one_line_naming_the_agent_and_the_shape(action, shown):
+    env = _live_env()
+    acts = {a: np.array([0.1]) for a in env.agents}
+    with pytest.raises(ValueError, match=f"the action of pursuer_1 {shown}") as info:
+        env.step({**acts, "pursuer_1": action})
+    assert "\n" not in str(info.value) and "NaN" not in str(info.value)
+    assert "shape (1,) is expected" in str(info.value)
+    env.step(acts)  # nothing moved: the episode goes on
+    assert env.agents == env.possible_agents
+
+
+@pytest.mark.parametrize("action", [np.array([0.3]), [0.3], (0.3,), np.array([0.3], np.float32)])
+def test_an_action_of_shape_one_is_taken_whatever_its_container(action):
+    one, other = _live_env(), _live_env()
+    a = one.step({**{k: np.array([0.1]) for k in one.agents}, "pursuer_1": action})
+    same = np.array(action, dtype=np.float64)  # the value itself, at double precision
+    b = other.step({**{k: np.array([0.1]) for k in other.agents}, "pursuer_1": same})
+    for x, y in zip(a[0].values(), b[0].values(), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_task_may_be_a_preset_name_or_a_task_file(tmp_path):
+    from mamtp_mj.task import load_task
+
+    env = mamtp_mj.parallel_env(task="6v6_repulsive_v0.8_policy3", seed=0)
+    assert env.task == load_task("6v6_repulsive_v0.8_policy3") and len(env.possible_agents) == 6
+    path = tmp_path / "t.toml"
+    path.write_text("n_pursuers = 2\nn_evaders = 2\n")
+    assert mamtp_mj.parallel_env(task=path).task == TaskConfig(n_pursuers=2, n_evaders=2)
+    assert mamtp_mj.parallel_env(task=str(path)).task.n_pursuers == 2
+
+
+@pytest.mark.parametrize(("task", "needle"), [
+    ("nope", "task file 'nope' does not exist (and is not a preset name"),
+    (3, "task=3 is not allowed: a TaskConfig, a task TOML file or a preset name"),
+    ({"n_pursuers": 2}, "is not allowed: a TaskConfig"),
+])
+def test_an_unknown_task_is_one_line(task, needle):
+    with pytest.raises(ValueError) as info:
+        mamtp_mj.parallel_env(task=task)
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
 def test_step_before_reset_or_after_the_end_is_refused():
     env = mamtp_mj.parallel_env(task=TaskConfig(max_steps=2), seed=0)
     with pytest.raises(RuntimeError, match="reset"):
