@@ -40,11 +40,13 @@ def split_overrides(items: Iterable[str]) -> tuple[list[str], dict[str, Any]]:
 
 def config_with_train(config: str | Path, train: dict[str, Any]) -> str | Path | dict[str, Any]:
     """The training config ``config`` (a TOML path) with ``train`` over its ``[train]`` table:
-    the path itself when ``train`` is empty, else the parsed tables (the file checked first)."""
+    the path itself when ``train`` is empty, else the parsed tables, checked (the file first)."""
     if not train:
         return config
     from training.config import load_config
 
     load_config(config)  # the file's own errors first, naming it
     raw = tomllib.loads(Path(config).read_text())
-    return {**raw, "train": {**raw.get("train", {}), **train}}
+    merged = {**raw, "train": {**raw.get("train", {}), **train}}
+    load_config(merged)  # then the overrides' values, before anything is created
+    return merged

@@ -147,16 +147,16 @@ def run_experiment(figures: Sequence[Figure], profile: Profile, out: str | Path,
     from mamtp.sweep.driver import prepare_folder
 
     sweeps, of = plan(figures, profile, seeds)
-    out = check_output_dir(out, "--out")
     if plot_only:
-        return draw(figures, of, sweeps, out, profile, seeds, require=True)
-    workers = workers or os.cpu_count() or 1
-    for sweep in sweeps.values():  # refuse a folder holding other cells before any work
-        prepare_folder(sweep, folder_of(out, sweep))
-    todo = pending(sweeps, out)
+        return draw(figures, of, sweeps, check_output_dir(out, "--out"), profile, seeds, require=True)
+    todo = pending(sweeps, Path(out))  # reads only: a refusal below leaves nothing written
     missing = sb3_missing() if any(cell.learner is Learner.PPO for _, cell in todo) else None
     if missing:
         raise ExperimentError(missing)
+    out = check_output_dir(out, "--out")
+    workers = workers or os.cpu_count() or 1
+    for sweep in sweeps.values():  # refuse a folder holding other cells before any work
+        prepare_folder(sweep, folder_of(out, sweep))
     _announce(figures, profile, sweeps, todo, out, workers, address)
     meta = {"profile": profile.name, "seeds": list(next(iter(sweeps.values())).settings.seeds),
             "commit": git_commit()}

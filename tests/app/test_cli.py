@@ -237,3 +237,98 @@ def test_eval_and_render_checkpoint_fast_fly_in_mujoco(capsys, tmp_path):
     assert main(["render", "--checkpoint", "fast", "--sim", "2d", "--out", str(out),
                  "--set", "max_steps=5"]) == 0
     assert out.stat().st_size > 0
+
+
+def _fake_train(monkeypatch):
+    """``training.run.train`` replaced by a recorder of its arguments."""
+    seen = {}
+
+    def fake_train(config, **kwargs):
+        seen.update(kwargs, config=config)
+        return {"episodes": 0}
+
+    monkeypatch.setattr("training.run.train", fake_train)
+    return seen
+
+
+def test_train_takes_train_field_overrides_like_the_sweep(monkeypatch, tmp_path):
+    from training.config import load_config
+
+    seen = _fake_train(monkeypatch)
+    config = "configs/train/3v3_matd3.toml"
+    assert main(["train", config, "--out", str(tmp_path / "run"), "--set", "train.gamma=0.9",
+                 "--set", "relative_speed=0.8", "--set", "task.n_evaders=2",
+                 "--set", "train.hidden=[16, 16]"]) == 0
+    assert seen["task_overrides"] == {"relative_speed": 0.8, "n_evaders": 2}
+    _, cfg = load_config(seen["config"])
+    _, base = load_config(config)
+    assert cfg == base.replace(gamma=0.9, hidden=(16, 16))
+    assert main(["train", config, "--out", str(tmp_path / "run2"), "--set", "n_pursuers=4"]) == 0
+    assert seen["config"] == config  # no train field: the file itself, as before
+
+
+@pytest.mark.parametrize(("item", "needle"), [
+    ("train.gama=0.9", "--set 'train.gama=0.9': unknown train key 'gama'"),
+    ("sweep.name=x", "--set 'sweep.name=x' is not allowed: must be FIELD=VALUE or task.FIELD"),
+    ("train.gamma", "--set 'train.gamma' is not allowed"),
+    ("task.speed=1", "unknown task key 'speed'"),
+    ("train.batch_size=0", "batch_size"),
+])
+def test_train_refuses_a_bad_override_in_one_line_and_creates_nothing(capsys, monkeypatch, tmp_path,
+                                                                       item, needle):
+    seen = _fake_train(monkeypatch)
+    out = tmp_path / "new" / "run"
+    assert main(["train", "configs/train/3v3_matd3.toml", "--out", str(out), "--set", item]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err and not seen
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize(("path", "tables"), [
+    ("configs/train/3v3_matd3.toml", "'train'"),
+    ("configs/experiments/fig7.toml", "'sweep'"),
+])
+def test_eval_task_refuses_a_training_or_sweep_file(capsys, path, tables):
+    assert main(["eval", "--policy", "pursuit", "--episodes", "1", "--task", path]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"'{path}' is not a task file: it has {tables}" in err and "\n" not in err
+
+
+def test_a_task_file_in_a_task_table_alone_is_still_a_task_file(capsys, tmp_path):
+    path = tmp_path / "t.toml"
+    path.write_text("[task]\nn_pursuers = 2\nn_evaders = 2\n")
+    assert main(["eval", "--policy", "pursuit", "--episodes", "1", "--task", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["task"]["n_pursuers"] == 2
+    path.write_text("n_pursuers = 2\n[train]\ngamma = 0.9\n")
+    assert main(["eval", "--policy", "pursuit", "--episodes", "1", "--task", str(path)]) == 2
+    assert "it has 'train' beside the task's keys" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [
+    ["train", "/nonexistent.toml"],
+    ["train", "configs/train/3v3_matd3.toml", "--task", "nope"],
+    ["sim2sim", "--checkpoint", "/nope.pt"],
+    ["sim2sim", "--policy", "pursuit", "--set", "relative_speed=-1"],
+    ["demo", "--episodes", "1", "--seed", "-1"],
+    ["experiment", "fig7", "--plot-only"],
+    ["sweep", "configs/experiments/fig7.toml", "--set", "train.nope=1"],
+])
+def test_a_refused_command_creates_no_folder(capsys, tmp_path, command):
+    out = tmp_path / "a" / "b"
+    assert main([*command, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mamtp") and "\n" not in err
+    assert list(tmp_path.iterdir()) == [], err
+
+
+def test_a_refused_render_creates_no_folder(capsys, tmp_path):
+    out = tmp_path / "a" / "ep.mp4"
+    assert main(["render", "--checkpoint", "/nope.pt", "--out", str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_refused_command_keeps_a_folder_that_was_there(capsys, tmp_path):
+    (tmp_path / "kept").mkdir()
+    assert main(["sim2sim", "--checkpoint", "/nope.pt", "--out", str(tmp_path / "kept")]) == 2
+    assert (tmp_path / "kept").is_dir()
