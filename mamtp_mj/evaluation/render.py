@@ -8,9 +8,11 @@ greyed and a caption with time, captures and outcome.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -167,24 +169,41 @@ GL_BACKENDS = ("egl", "osmesa", "glfw")
 
 def check_gl() -> str:
     """The OpenGL backend MuJoCo renders with (``MUJOCO_GL``, default ``egl``); one clear line
-    naming what was tried and how to install a backend if it does not work."""
+    naming what was tried, why it failed (the error and the first warning, whole) and how to
+    install a backend if it does not work."""
     if not os.environ.get("MUJOCO_GL"):  # unset or empty
         os.environ["MUJOCO_GL"] = "egl"
     backend = os.environ["MUJOCO_GL"]
-    import mujoco
+    with warnings.catch_warnings(record=True) as caught:  # glfw reports its cause as a warning
+        warnings.simplefilter("always")
+        try:
+            import mujoco
 
-    try:
-        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
-        with mujoco.Renderer(model, 8, 8) as r:
-            r.render()
-        return backend
-    except Exception as exc:  # noqa: BLE001 - any GL failure means "not usable"
-        why = str(exc).splitlines()[0][:80] if str(exc) else type(exc).__name__
-        others = ", ".join(b for b in GL_BACKENDS if b != backend)
-        raise RuntimeError(
-            f"offscreen rendering failed with MUJOCO_GL={backend} ({why}); the other backends "
-            f"are {others} (set MUJOCO_GL before starting Python); for EGL install Mesa's: "
-            "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri") from None
+            model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
+            with mujoco.Renderer(model, 8, 8) as r:
+                r.render()
+            return backend
+        except Exception as exc:  # noqa: BLE001 - any GL failure means "not usable"
+            why = gl_failure_cause(exc, [str(w.message) for w in caught])
+    others = ", ".join(b for b in GL_BACKENDS if b != backend)
+    raise RuntimeError(
+        f"offscreen rendering failed with MUJOCO_GL={backend} ({why}); the other backends "
+        f"are {others} (set MUJOCO_GL before starting Python); for EGL install Mesa's: "
+        "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
+
+
+def gl_failure_cause(exc: BaseException, warned: list[str]) -> str:
+    """The cause of a failed GL start on one line: the error's whole text (its lines joined),
+    and the first warning raised on the way, if any."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    notes = [" ".join(w.split()) for w in warned if w.strip()]
+    return text + (f"; first warning: {notes[0]}" if notes else "")
+
+
+def finish_bar(bar: Any) -> None:
+    """End a tqdm bar at what ran: an episode that ended early shows n/n, not n/max_steps."""
+    bar.total = bar.n
+    bar.refresh()
 
 
 class MujocoVideo:
@@ -299,6 +318,7 @@ def record_and_render_3d(task, policy, out: str | Path, seed: int = 0, episode: 
                 obs, _, _, _, info = env.step(policy(obs))
                 outcome = OUTCOME_NAMES[Outcome(int(info["outcome"][0]))]
                 bar.update(1)
+            finish_bar(bar)
             env.last_outcome = outcome
             video._next = 0.0
             for _ in range(int(fps)):  # one more second on the final state, with the outcome
