@@ -37,18 +37,19 @@ def _per_env_us(fn: Callable[[], object], b: int, repeats: int) -> float:
     return round(best / b * 1e6, 3)
 
 
-def bench_allocation(batch: int = 256, seed: int = 0, repeats: int = 5) -> dict[str, float]:
+def bench_allocation(batch: int = 256, seed: int = 0, repeats: int = 5) -> dict[str, float | int]:
     """Per-environment allocation times in microseconds (single thread), plus brute-force ratios.
 
     Keys ``policy3_us_{3v3,6v6,9v9,20v15}``, ``policy3_us_9v9_some_captured`` (each target alive
     with probability 0.6), ``policy3_solver_us_{3v3,6v6}`` (``policy3_exact`` alone, without the
     enumeration of tiny cases), ``brute_force_us_{3v3,6v6,9v9}`` (9v9 on a batch of 4),
     ``policy1_us_9v9``, ``policy2_us_9v9``, ``policy3_sample_us_9v9`` (500 samples), and
-    ``brute_force_over_policy3_{3v3,6v6,9v9}`` (speed ratios in the same run).
+    ``brute_force_over_policy3_{3v3,6v6,9v9}`` (speed ratios in the same run); ``batch`` and
+    ``seed`` stay integers (in JSON too).
     """
     task = TaskConfig()
     rng = np.random.default_rng(seed)
-    out: dict[str, float] = {"batch": float(batch), "seed": float(seed)}
+    out: dict[str, float | int] = {"batch": int(batch), "seed": int(seed)}
 
     def case(n: int, m: int, b: int = batch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         p, t = _instances(rng, b, n, m, task)

@@ -405,6 +405,8 @@ def test_bench_allocation_returns_json_numbers():
     keys |= {"policy3_sample_us_9v9"}
     assert keys <= set(out)
     back = json.loads(json.dumps(out))
+    assert (back.pop("batch"), back.pop("seed")) == (8, 0)  # counts stay integers ("batch": 8)
+    assert type(out["batch"]) is int and '"batch": 8,' in json.dumps(out)
     assert all(isinstance(v, float) and math.isfinite(v) for v in back.values())
     assert all(back[k] > 0 for k in keys)
 
