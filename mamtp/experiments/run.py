@@ -127,15 +127,22 @@ def _announce(figures: Sequence[Figure], profile: Profile, sweeps: dict[str, Swe
               todo: Sequence[tuple[Sweep, Any]], out: Path, workers: int, address: str | None) -> None:
     cost = estimate(todo)
     total = sum(len(s.units()) for s in sweeps.values())
-    where = "on the cluster" if address else f"about {_hours(cost / workers)} on {workers} workers"
+    wall = cost / workers
+    where = ("on the cluster" if address else
+             f"{'about ' if wall >= 60 else ''}{duration(wall)} on {workers} workers")
     print(f"experiment {', '.join(f.name for f in figures)}, profile {profile.name} "
           f"({profile.summary}): {len(todo)} of {total} units to run; estimated "
-          f"{_hours(cost, 'core-')}, {where}; results in {out}", file=sys.stderr)
+          f"{duration(cost, 'core-')}, {where}; results in {out}", file=sys.stderr)
 
 
-def _hours(seconds: float, kind: str = "") -> str:
+def duration(seconds: float, kind: str = "") -> str:
+    """A rough duration for a person: ``under 1 minute``, ``N minutes`` or ``H.H hours``
+    (``kind``: a prefix of the unit, e.g. ``core-``)."""
+    if seconds < 60:
+        return f"under 1 {kind}minute"
     if seconds < 3600:
-        return f"{seconds / 60:.0f} {kind}minutes"
+        minutes = round(seconds / 60)
+        return f"{minutes} {kind}minute{'' if minutes == 1 else 's'}"
     return f"{seconds / 3600:.1f} {kind}hours"
 
 

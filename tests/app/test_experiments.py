@@ -103,7 +103,7 @@ def test_the_smoke_profile_of_fig10_runs_draws_and_resumes(tmp_path, capsys):
            "--out", str(out), "--workers", "2"]
     proc = subprocess.run(in_loopback_netns(cmd), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-800:]
-    assert "3 of 3 units to run" in proc.stderr and "core-minutes" in proc.stderr
+    assert "3 of 3 units to run" in proc.stderr and "core-minute" in proc.stderr
     data = check_figure_files(out, "fig10", "smoke", 2)
     assert data["x"] == {"field": "episode", "values": [2, 4]} and data["seeds"] == [0]
     pairs = {(s["name"], s["sim"]) for s in data["series"]}
