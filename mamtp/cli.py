@@ -28,6 +28,7 @@ from mamtp_mj.task import TaskConfig, TaskError, load_task, parse_overrides, tas
 EXIT_BAD_INPUT = 2
 SCRIPTED = {name.value: entry.description for name, entry in SCRIPTED_POLICIES.items()}
 BENCHMARKS = ("env2d", "train", "mujoco", "controller", "sweep")
+DEFAULT_SENSORS = "rtk"
 REFUSALS = (TaskError, CliError, ValueError, OSError)  # bad input: one line, exit code 2
 
 
@@ -56,9 +57,24 @@ def _add_policy_args(p: argparse.ArgumentParser) -> None:
                         "checkpoint.pt, or a run folder (none: 'default')")
 
 
-def _add_sensor_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--sensors", choices=SENSOR_PRESETS, default="rtk",
-                   help="MuJoCo sensor preset (docs/sensors.md)")
+def _add_sensor_arg(p: argparse.ArgumentParser, with_sim: bool = False) -> None:
+    """``--sensors``; ``with_sim``: the command also takes ``--sim``, and the flag is for 3d only
+    (:func:`_sensors` refuses it with ``--sim 2d``)."""
+    if with_sim:
+        p.add_argument("--sensors", choices=SENSOR_PRESETS, default=None,
+                       help=f"MuJoCo sensor preset, with --sim 3d only (none: {DEFAULT_SENSORS}; "
+                            "docs/sensors.md)")
+    else:
+        p.add_argument("--sensors", choices=SENSOR_PRESETS, default=DEFAULT_SENSORS,
+                       help="MuJoCo sensor preset (docs/sensors.md)")
+
+
+def _sensors(args: argparse.Namespace) -> str:
+    """The sensor preset of a command with ``--sim``: refused with ``--sim 2d`` (the 2D model
+    has no sensors), the default in 3d when not given."""
+    if args.sim == "2d" and args.sensors is not None:
+        raise CliError(f"--sensors {args.sensors} is for --sim 3d: the 2D model has no sensors")
+    return args.sensors or DEFAULT_SENSORS
 
 
 # ---- policies and tasks ----
@@ -126,9 +142,10 @@ def format_table(rows: Sequence[tuple[str, Any]]) -> str:
 def cmd_eval(args: argparse.Namespace) -> int:
     from mamtp_mj.evaluation.report import REPORT_KEYS, evaluation_report
 
+    sensors = _sensors(args)
     policy, task, what = _resolve(args)
     result = evaluation_report(task, policy, sim=args.sim, episodes=args.episodes, seed=args.seed,
-                               sensors=args.sensors, policy_name=what, checkpoint=args.checkpoint,
+                               sensors=sensors, policy_name=what, checkpoint=args.checkpoint,
                                progress=not args.json)
     if args.json:
         _print_json(result)
@@ -223,6 +240,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if not args.out.endswith(".mp4"):
         raise CliError(f"--out {args.out!r} must name an .mp4 file")
+    sensors = _sensors(args)
     check_output_file(args.out, "--out")
     policy, task, what = _resolve(args)
     if args.sim == "2d":
@@ -234,7 +252,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         try:
             path, outcome = render.record_and_render_3d(
                 task, policy, args.out, seed=args.seed, episode=args.episode, camera=args.camera,
-                sensors=args.sensors, progress=True)
+                sensors=sensors, progress=True)
         except RuntimeError as exc:
             raise CliError(str(exc)) from None
     print(f"wrote {path} ({what}, {args.sim}, seed {args.seed}, episode {args.episode}: {outcome})")
@@ -289,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_policy_args(ev)
     ev.add_argument("--sim", choices=["2d", "3d"], default="2d",
                     help="the 2D model or MuJoCo")
-    _add_sensor_arg(ev)
+    _add_sensor_arg(ev, with_sim=True)
     ev.add_argument("--episodes", type=positive_int, default=100, help="number of episodes")
     ev.add_argument("--seed", type=seed_int, default=0, help="evaluation seed (episode k of seed s "
                                                           "is the same start in 2D and 3D)")
@@ -350,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="MuJoCo (3d) or a matplotlib drawing of the 2D model (2d)")
     re_.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
     re_.add_argument("--episode", type=seed_int, default=0, help="episode index of that seed")
-    _add_sensor_arg(re_)
+    _add_sensor_arg(re_, with_sim=True)
     _add_task_args(re_)
     re_.set_defaults(func=cmd_render)
 

@@ -332,3 +332,32 @@ def test_a_refused_command_keeps_a_folder_that_was_there(capsys, tmp_path):
     (tmp_path / "kept").mkdir()
     assert main(["sim2sim", "--checkpoint", "/nope.pt", "--out", str(tmp_path / "kept")]) == 2
     assert (tmp_path / "kept").is_dir()
+
+
+@pytest.mark.parametrize("command", [
+    ["eval", "--policy", "pursuit", "--episodes", "1", "--sensors", "degraded"],
+    ["eval", "--policy", "pursuit", "--episodes", "1", "--sim", "2d", "--sensors", "ideal"],
+    ["render", "--policy", "pursuit", "--sim", "2d", "--sensors", "rtk", "--out", "OUT"],
+])
+def test_sensors_with_the_2d_model_are_refused_in_one_line(capsys, tmp_path, command):
+    out = tmp_path / "v" / "ep.mp4"
+    code = main([str(out) if a == "OUT" else a for a in command])
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert code == 2 and "is for --sim 3d: the 2D model has no sensors" in err and "\n" not in err
+    assert captured.out == "" and not out.parent.exists()
+
+
+def test_without_sensors_eval_2d_runs_and_3d_takes_rtk(monkeypatch, capsys):
+    seen = []
+
+    def report(task, policy, sim, sensors, **kwargs):  # noqa: ARG001
+        seen.append((sim, sensors))
+        return {"policy": "p", "checkpoint": None, "sim": sim, "seed": 0, "task": {},
+                "sensors": sensors if sim == "3d" else None}
+
+    monkeypatch.setattr("mamtp_mj.evaluation.report.evaluation_report", report)
+    for sim in ("2d", "3d"):
+        assert main(["eval", "--policy", "pursuit", "--sim", sim, "--json"]) == 0
+    assert main(["eval", "--policy", "pursuit", "--sim", "3d", "--sensors", "ideal", "--json"]) == 0
+    assert seen == [("2d", "rtk"), ("3d", "rtk"), ("3d", "ideal")]
