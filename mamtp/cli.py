@@ -9,6 +9,7 @@ any long work starts.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -27,7 +28,14 @@ from mamtp_mj.task import TaskConfig, TaskError, load_task, parse_overrides, tas
 
 EXIT_BAD_INPUT = 2
 SCRIPTED = {name.value: entry.description for name, entry in SCRIPTED_POLICIES.items()}
-BENCHMARKS = ("env2d", "train", "mujoco", "controller", "sweep")
+# mamtp bench NAME: (module, function, its keywords given --quick); imported when run
+BENCHMARKS: dict[str, tuple[str, str, Callable[[bool], dict[str, Any]]]] = {
+    "env2d": ("mamtp.bench.env2d", "bench_env2d", lambda quick: {"quick": quick}),
+    "train": ("mamtp.bench.train", "bench_train", lambda quick: {"quick": quick}),
+    "mujoco": ("mamtp.bench.mujoco", "bench_mujoco", lambda quick: {"seconds": 1.0 if quick else 5.0}),
+    "controller": ("mamtp.bench.controller", "bench_controller", lambda quick: {"quick": quick}),
+    "sweep": ("mamtp.bench.sweep", "bench_sweep", lambda quick: {"quick": quick}),
+}
 DEFAULT_SENSORS = "rtk"
 REFUSALS = (TaskError, CliError, ValueError, OSError)  # bad input: one line, exit code 2
 
@@ -158,26 +166,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def run_benchmark(name: str, quick: bool = False) -> dict[str, Any]:
-    """Run one named benchmark; each returns a dict of JSON-able figures."""
-    if name == "env2d":
-        from mamtp.bench.env2d import bench_env2d
-
-        return bench_env2d(quick=quick)
-    if name == "mujoco":
-        from mamtp.bench.mujoco import bench_mujoco
-
-        return bench_mujoco(seconds=1.0 if quick else 5.0)
-    if name == "controller":
-        from mamtp.bench.controller import bench_controller
-
-        return bench_controller(quick=quick)
-    if name == "sweep":
-        from mamtp.bench.sweep import bench_sweep
-
-        return bench_sweep(quick=quick)
-    from mamtp.bench.train import bench_train
-
-    return bench_train(quick=quick)
+    """Run one named benchmark of :data:`BENCHMARKS`; each returns a dict of JSON-able figures."""
+    if name not in BENCHMARKS:
+        raise CliError(f"unknown benchmark {name!r}; expected one of {', '.join(BENCHMARKS)}")
+    module, function, arguments = BENCHMARKS[name]
+    return getattr(importlib.import_module(module), function)(**arguments(quick))
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -317,7 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     be = sub.add_parser("bench", help="benchmarks printing JSON figures",
                         description="Run a benchmark; its figures as a table or JSON.")
-    be.add_argument("name", choices=BENCHMARKS, help="which benchmark")
+    be.add_argument("name", choices=list(BENCHMARKS), help="which benchmark")
     be.add_argument("--json", action="store_true", help="print one JSON object")
     be.add_argument("--quick", action="store_true", help="a shorter measurement (a smoke run)")
     be.set_defaults(func=cmd_bench)

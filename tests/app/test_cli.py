@@ -361,3 +361,19 @@ def test_without_sensors_eval_2d_runs_and_3d_takes_rtk(monkeypatch, capsys):
         assert main(["eval", "--policy", "pursuit", "--sim", sim, "--json"]) == 0
     assert main(["eval", "--policy", "pursuit", "--sim", "3d", "--sensors", "ideal", "--json"]) == 0
     assert seen == [("2d", "rtk"), ("3d", "rtk"), ("3d", "ideal")]
+
+
+def test_every_benchmark_names_a_function_that_exists_and_gets_quick(monkeypatch):
+    import importlib
+
+    from mamtp.cli import BENCHMARKS, CliError, run_benchmark
+
+    assert list(BENCHMARKS) == ["env2d", "train", "mujoco", "controller", "sweep"]
+    for name, (module, function, _) in BENCHMARKS.items():
+        assert callable(getattr(importlib.import_module(module), function)), name
+        monkeypatch.setattr(f"{module}.{function}", lambda name=name, **kw: {"name": name, **kw})
+    assert run_benchmark("env2d", quick=True) == {"name": "env2d", "quick": True}
+    assert run_benchmark("mujoco", quick=True) == {"name": "mujoco", "seconds": 1.0}
+    assert run_benchmark("sweep") == {"name": "sweep", "quick": False}
+    with pytest.raises(CliError, match="unknown benchmark 'gpu'; expected one of env2d, train"):
+        run_benchmark("gpu")
