@@ -9,13 +9,17 @@ any long work starts.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
+from mamtp.cli_args import CliError, Parser, positive_int, seed_int
+from mamtp.cli_train import config_with_train, split_overrides
+from mamtp.refusal import no_new_folders_on_refusal
 from mamtp_mj.evaluation.scripted import SCRIPTED as SCRIPTED_POLICIES
 from mamtp_mj.evaluation.scripted import scripted_policy
 from mamtp_mj.files import check_output_dir, check_output_file
@@ -23,61 +27,30 @@ from mamtp_mj.sim3d.sensors import PRESETS as SENSOR_PRESETS
 from mamtp_mj.task import TaskConfig, TaskError, load_task, parse_overrides, task_from_dict
 
 EXIT_BAD_INPUT = 2
-SCRIPTED = {name: entry.description for name, entry in SCRIPTED_POLICIES.items()}
-BENCHMARKS = ("env2d", "train", "mujoco", "controller", "sweep")
+SCRIPTED = {name.value: entry.description for name, entry in SCRIPTED_POLICIES.items()}
+# mamtp bench NAME: (module, function, its keywords given --quick); imported when run
+BENCHMARKS: dict[str, tuple[str, str, Callable[[bool], dict[str, Any]]]] = {
+    "env2d": ("mamtp.bench.env2d", "bench_env2d", lambda quick: {"quick": quick}),
+    "train": ("mamtp.bench.train", "bench_train", lambda quick: {"quick": quick}),
+    "mujoco": ("mamtp.bench.mujoco", "bench_mujoco", lambda quick: {"seconds": 1.0 if quick else 5.0}),
+    "controller": ("mamtp.bench.controller", "bench_controller", lambda quick: {"quick": quick}),
+    "sweep": ("mamtp.bench.sweep", "bench_sweep", lambda quick: {"quick": quick}),
+}
+DEFAULT_SENSORS = "rtk"
+REFUSALS = (TaskError, CliError, ValueError, OSError)  # bad input: one line, exit code 2
 
 
-class CliError(Exception):
-    """A user error: printed as one line, exit code 2."""
-
-
-class _HelpWithDefaults(argparse.ArgumentDefaultsHelpFormatter):
-    """Help that shows each flag's default, except where there is none to show."""
-
-    def _get_help_string(self, action: argparse.Action) -> str | None:
-        if action.default is None or action.default is False or action.default == []:
-            return action.help
-        return super()._get_help_string(action)
-
-
-class Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line (no usage block) and whose help shows
-    every flag's default."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        kwargs.setdefault("formatter_class", _HelpWithDefaults)
-        super().__init__(*args, **kwargs)
-
-    def error(self, message: str) -> NoReturn:
-        raise CliError(message)
-
-
-# ---- argument types and groups ----
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{value} is not allowed: must be at least {minimum}")
-        return value
-
-    parse.__name__ = f"integer >= {minimum}"
-    return parse
-
-
-_positive_int = _int_at_least(1)
-_seed = _int_at_least(0)
+# ---- argument groups ----
+TASK_SET_HELP = "override one task field (repeatable), e.g. --set relative_speed=0.9"
 
 
 def _add_task_args(p: argparse.ArgumentParser,
                    none: str = "the checkpoint's own task, or the default 3v3 repulsive task at "
-                               "relative speed 1.0, POLICY3") -> None:
+                               "relative speed 1.0, POLICY3", set_help: str = TASK_SET_HELP) -> None:
     p.add_argument("--task", metavar="CONFIG", default=None,
                    help=f"task TOML file or preset name from configs/ (none: {none})")
     p.add_argument("--set", dest="overrides", metavar="FIELD=VALUE", action="append", default=[],
-                   help="override one task field (repeatable), e.g. --set relative_speed=0.9")
+                   help=set_help)
 
 
 def _add_policy_args(p: argparse.ArgumentParser) -> None:
@@ -93,9 +66,24 @@ def _add_policy_args(p: argparse.ArgumentParser) -> None:
                         "ppo_shared.zip (none: 'default')")
 
 
-def _add_sensor_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--sensors", choices=SENSOR_PRESETS, default="rtk",
-                   help="MuJoCo sensor preset (docs/sensors.md)")
+def _add_sensor_arg(p: argparse.ArgumentParser, with_sim: bool = False) -> None:
+    """``--sensors``; ``with_sim``: the command also takes ``--sim``, and the flag is for 3d only
+    (:func:`_sensors` refuses it with ``--sim 2d``)."""
+    if with_sim:
+        p.add_argument("--sensors", choices=SENSOR_PRESETS, default=None,
+                       help=f"MuJoCo sensor preset, with --sim 3d only (none: {DEFAULT_SENSORS}; "
+                            "docs/sensors.md)")
+    else:
+        p.add_argument("--sensors", choices=SENSOR_PRESETS, default=DEFAULT_SENSORS,
+                       help="MuJoCo sensor preset (docs/sensors.md)")
+
+
+def _sensors(args: argparse.Namespace) -> str:
+    """The sensor preset of a command with ``--sim``: refused with ``--sim 2d`` (the 2D model
+    has no sensors), the default in 3d when not given."""
+    if args.sim == "2d" and args.sensors is not None:
+        raise CliError(f"--sensors {args.sensors} is for --sim 3d: the 2D model has no sensors")
+    return args.sensors or DEFAULT_SENSORS
 
 
 # ---- policies and tasks ----
@@ -167,9 +155,10 @@ def format_table(rows: Sequence[tuple[str, Any]]) -> str:
 def cmd_eval(args: argparse.Namespace) -> int:
     from mamtp_mj.evaluation.report import REPORT_KEYS, evaluation_report
 
+    sensors = _sensors(args)
     policy, task, what = _resolve(args)
     result = evaluation_report(task, policy, sim=args.sim, episodes=args.episodes, seed=args.seed,
-                               sensors=args.sensors, policy_name=what, checkpoint=args.checkpoint,
+                               sensors=sensors, policy_name=what, checkpoint=args.checkpoint,
                                progress=not args.json)
     if args.json:
         _print_json(result)
@@ -182,26 +171,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def run_benchmark(name: str, quick: bool = False) -> dict[str, Any]:
-    """Run one named benchmark; each returns a dict of JSON-able figures."""
-    if name == "env2d":
-        from mamtp.bench.env2d import bench_env2d
-
-        return bench_env2d(quick=quick)
-    if name == "mujoco":
-        from mamtp.bench.mujoco import bench_mujoco
-
-        return bench_mujoco(seconds=1.0 if quick else 5.0)
-    if name == "controller":
-        from mamtp.bench.controller import bench_controller
-
-        return bench_controller(quick=quick)
-    if name == "sweep":
-        from mamtp.bench.sweep import bench_sweep
-
-        return bench_sweep(quick=quick)
-    from mamtp.bench.train import bench_train
-
-    return bench_train(quick=quick)
+    """Run one named benchmark of :data:`BENCHMARKS`; each returns a dict of JSON-able figures."""
+    if name not in BENCHMARKS:
+        raise CliError(f"unknown benchmark {name!r}; expected one of {', '.join(BENCHMARKS)}")
+    module, function, arguments = BENCHMARKS[name]
+    return getattr(importlib.import_module(module), function)(**arguments(quick))
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -215,9 +189,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def train_task_overrides(task_source: str | None, overrides: Sequence[str]) -> dict[str, Any]:
     """The task fields ``mamtp train`` puts over the config's ``[task]`` table: every field of
-    ``--task`` (when given), then the ``--set`` fields."""
+    ``--task`` (when given), then the ``--set`` task fields (``train.FIELD`` items left out)."""
     fields = {} if task_source is None else load_task(task_source).to_dict()
-    return {**fields, **parse_overrides(overrides)}
+    return {**fields, **parse_overrides(split_overrides(overrides)[0])}
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -225,13 +199,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.config is None and args.resume is None:
         raise CliError("give a training CONFIG (e.g. configs/train/3v3_dao_matd3.toml) or --resume DIR")
+    config = args.config if args.config is not None else Path(args.resume) / "config.toml"
+    _, train_fields = split_overrides(args.overrides)
+    task_overrides = train_task_overrides(args.task, args.overrides) or None
+    config = config_with_train(config, train_fields)
     if args.out is not None and args.resume is None:
         check_output_dir(args.out, "--out")
-    config = args.config if args.config is not None else Path(args.resume) / "config.toml"
     seed = 0 if args.seed is None else args.seed
     summary = train(config, out_dir=args.out, seed=seed, episodes=args.episodes,
-                    resume=args.resume, device=args.device,
-                    task_overrides=train_task_overrides(args.task, args.overrides) or None,
+                    resume=args.resume, device=args.device, task_overrides=task_overrides,
                     tensorboard=args.tensorboard)
     print(json.dumps(summary, indent=2, default=str))
     return 0
@@ -262,6 +238,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if not args.out.endswith(".mp4"):
         raise CliError(f"--out {args.out!r} must name an .mp4 file")
+    sensors = _sensors(args)
     check_output_file(args.out, "--out")
     policy, task, what = _resolve(args)
     if args.sim == "2d":
@@ -273,7 +250,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         try:
             path, outcome = render.record_and_render_3d(
                 task, policy, args.out, seed=args.seed, episode=args.episode, camera=args.camera,
-                sensors=args.sensors, progress=True)
+                sensors=sensors, progress=True)
         except RuntimeError as exc:
             raise CliError(str(exc)) from None
     print(f"wrote {path} ({what}, {args.sim}, seed {args.seed}, episode {args.episode}: {outcome})")
@@ -328,9 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_policy_args(ev)
     ev.add_argument("--sim", choices=["2d", "3d"], default="2d",
                     help="the 2D model or MuJoCo")
-    _add_sensor_arg(ev)
-    ev.add_argument("--episodes", type=_positive_int, default=100, help="number of episodes")
-    ev.add_argument("--seed", type=_seed, default=0, help="evaluation seed (episode k of seed s "
+    _add_sensor_arg(ev, with_sim=True)
+    ev.add_argument("--episodes", type=positive_int, default=100, help="number of episodes")
+    ev.add_argument("--seed", type=seed_int, default=0, help="evaluation seed (episode k of seed s "
                                                           "is the same start in 2D and 3D)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     _add_task_args(ev)
@@ -338,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     be = sub.add_parser("bench", help="benchmarks printing JSON figures",
                         description="Run a benchmark; its figures as a table or JSON.")
-    be.add_argument("name", choices=BENCHMARKS, help="which benchmark")
+    be.add_argument("name", choices=list(BENCHMARKS), help="which benchmark")
     be.add_argument("--json", action="store_true", help="print one JSON object")
     be.add_argument("--quick", action="store_true", help="a shorter measurement (a smoke run)")
     be.set_defaults(func=cmd_bench)
@@ -351,24 +328,26 @@ def build_parser() -> argparse.ArgumentParser:
                          "(when given, it must match the run's own config)")
     tr.add_argument("--out", metavar="DIR", default=None,
                     help="run folder, new or empty (required unless --resume)")
-    tr.add_argument("--seed", type=_seed, default=None,
+    tr.add_argument("--seed", type=seed_int, default=None,
                     help="training seed (none: 0, or the run's own with --resume)")
-    tr.add_argument("--episodes", type=_positive_int, default=None,
+    tr.add_argument("--episodes", type=positive_int, default=None,
                     help="training episodes (none: the config's)")
     tr.add_argument("--resume", metavar="DIR", default=None,
                     help="continue the run in DIR from its last checkpoint")
     tr.add_argument("--device", default="cpu", help="torch device for the networks (cpu, cuda)")
     tr.add_argument("--tensorboard", action="store_true",
                     help="also log every evaluation to TensorBoard in DIR/tensorboard")
-    _add_task_args(tr, none="the config's [task] table; given, every field of it replaces the table's")
+    _add_task_args(tr, none="the config's [task] table; given, every field of it replaces the table's",
+                   set_help="override a task FIELD (or task.FIELD) or a train.FIELD of the config "
+                            "(repeatable), e.g. --set relative_speed=0.9 --set train.gamma=0.99")
     tr.set_defaults(func=cmd_train)
 
     ss = sub.add_parser("sim2sim", help="the same episodes in 2D and in MuJoCo, side by side",
                         description="The same policy on the same episode seeds in 2D and in "
                                     "MuJoCo: a table, sim2sim.json and sim2sim.png.")
     _add_policy_args(ss)
-    ss.add_argument("--episodes", type=_positive_int, default=20, help="episodes in each sim")
-    ss.add_argument("--seed", type=_seed, default=0, help="evaluation seed")
+    ss.add_argument("--episodes", type=positive_int, default=20, help="episodes in each sim")
+    ss.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
     _add_sensor_arg(ss)
     ss.add_argument("--out", metavar="DIR", default="runs/sim2sim",
                     help="folder for sim2sim.json and sim2sim.png")
@@ -385,9 +364,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="top: the whole arena from above; chase: behind pursuer 0")
     re_.add_argument("--sim", choices=["3d", "2d"], default="3d",
                      help="MuJoCo (3d) or a matplotlib drawing of the 2D model (2d)")
-    re_.add_argument("--seed", type=_seed, default=0, help="evaluation seed")
-    re_.add_argument("--episode", type=_seed, default=0, help="episode index of that seed")
-    _add_sensor_arg(re_)
+    re_.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
+    re_.add_argument("--episode", type=seed_int, default=0, help="episode index of that seed")
+    _add_sensor_arg(re_, with_sim=True)
     _add_task_args(re_)
     re_.set_defaults(func=cmd_render)
 
@@ -398,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                       "[grid], [[cells]])")
     sw.add_argument("--out", metavar="DIR", default=None,
                     help="sweep folder (none: runs/sweeps/<sweep name>); a rerun resumes it")
-    sw.add_argument("--workers", type=_positive_int, default=None,
+    sw.add_argument("--workers", type=positive_int, default=None,
                     help="local Ray worker CPUs (none: the machine's cores)")
     sw.add_argument("--address", metavar="ADDR", default=None,
                     help="a running Ray cluster (or RAY_ADDRESS); none: a local Ray for this sweep, "
@@ -411,8 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
     de = sub.add_parser("demo", help="the shipped policy in 2D and MuJoCo: table, JSON, PNG, video",
                         description="The main job: the shipped policy in 2D and in MuJoCo (rtk "
                                     "sensors), the sim-to-sim table, JSON, PNG and a video.")
-    de.add_argument("--episodes", type=_positive_int, default=10, help="episodes in each sim")
-    de.add_argument("--seed", type=_seed, default=0, help="evaluation seed")
+    de.add_argument("--episodes", type=positive_int, default=10, help="episodes in each sim")
+    de.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
     de.add_argument("--out", metavar="DIR", default="demo", help="output folder")
     de.set_defaults(func=cmd_demo)
 
@@ -420,6 +399,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_experiment_parser(sub)  # mamtp experiment: the paper's figures (mamtp/experiments/)
     return parser
+
+
+def _outputs(args: argparse.Namespace) -> list[str]:
+    """Where the command writes (``--out``; a sweep or experiment without one: ``runs/``)."""
+    out = getattr(args, "out", None)
+    if out is not None:
+        return [out]
+    return ["runs"] if args.command in ("sweep", "experiment") else []
 
 
 def _fail(command: str, message: str) -> int:
@@ -436,8 +423,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as exc:
         return _fail(next((a for a in argv if not a.startswith("-")), ""), str(exc))
     try:
-        return int(args.func(args) or 0)
-    except (TaskError, CliError, ValueError, OSError) as exc:
+        with no_new_folders_on_refusal(_outputs(args), REFUSALS):
+            return int(args.func(args) or 0)
+    except REFUSALS as exc:
         if os.environ.get("MAMTP_DEBUG"):  # the full traceback, for developers
             raise
         return _fail(args.command, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mamtp.cli_args import positive_int
 from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Profile, baseline_cost_s, unit_cost_s
 from mamtp.sweep.spec import Sweep, parse_seeds
 from mamtp_mj.files import check_output_dir, write_text_atomic
@@ -34,8 +35,6 @@ class ExperimentError(ValueError):
 
 def add_parser(sub: Any) -> None:
     """Register ``mamtp experiment`` on the command line's subparsers."""
-    from mamtp.cli import _positive_int
-
     p = sub.add_parser("experiment", help="the paper's Figures 7 to 12 in 2D and MuJoCo (sweeps)",
                        description="Run the sweep of each figure (configs/experiments/fig<N>.toml, "
                                    "resumable) under a profile, then draw figN.png, figN.md and "
@@ -46,7 +45,7 @@ def add_parser(sub: Any) -> None:
                         "cores; paper: the paper's training budget (for a Ray cluster)")
     p.add_argument("--seeds", metavar="0,1,2", default=None,
                    help="training seeds (none: the profile's; smoke 0, else 0,1,2)")
-    p.add_argument("--workers", type=_positive_int, default=None,
+    p.add_argument("--workers", type=positive_int, default=None,
                    help="local Ray worker CPUs (none: the machine's cores)")
     p.add_argument("--address", metavar="ADDR", default=None,
                    help="a running Ray cluster (or RAY_ADDRESS); none: a local Ray, without its "
@@ -128,15 +127,22 @@ def _announce(figures: Sequence[Figure], profile: Profile, sweeps: dict[str, Swe
               todo: Sequence[tuple[Sweep, Any]], out: Path, workers: int, address: str | None) -> None:
     cost = estimate(todo)
     total = sum(len(s.units()) for s in sweeps.values())
-    where = "on the cluster" if address else f"about {_hours(cost / workers)} on {workers} workers"
+    wall = cost / workers
+    where = ("on the cluster" if address else
+             f"{'about ' if wall >= 60 else ''}{duration(wall)} on {workers} workers")
     print(f"experiment {', '.join(f.name for f in figures)}, profile {profile.name} "
           f"({profile.summary}): {len(todo)} of {total} units to run; estimated "
-          f"{_hours(cost, 'core-')}, {where}; results in {out}", file=sys.stderr)
+          f"{duration(cost, 'core-')}, {where}; results in {out}", file=sys.stderr)
 
 
-def _hours(seconds: float, kind: str = "") -> str:
+def duration(seconds: float, kind: str = "") -> str:
+    """A rough duration for a person: ``under 1 minute``, ``N minutes`` or ``H.H hours``
+    (``kind``: a prefix of the unit, e.g. ``core-``)."""
+    if seconds < 60:
+        return f"under 1 {kind}minute"
     if seconds < 3600:
-        return f"{seconds / 60:.0f} {kind}minutes"
+        minutes = round(seconds / 60)
+        return f"{minutes} {kind}minute{'' if minutes == 1 else 's'}"
     return f"{seconds / 3600:.1f} {kind}hours"
 
 
@@ -148,16 +154,16 @@ def run_experiment(figures: Sequence[Figure], profile: Profile, out: str | Path,
     from mamtp.sweep.driver import prepare_folder
 
     sweeps, of = plan(figures, profile, seeds)
-    out = check_output_dir(out, "--out")
     if plot_only:
-        return draw(figures, of, sweeps, out, profile, seeds, require=True)
-    workers = workers or os.cpu_count() or 1
-    for sweep in sweeps.values():  # refuse a folder holding other cells before any work
-        prepare_folder(sweep, folder_of(out, sweep))
-    todo = pending(sweeps, out)
+        return draw(figures, of, sweeps, check_output_dir(out, "--out"), profile, seeds, require=True)
+    todo = pending(sweeps, Path(out))  # reads only: a refusal below leaves nothing written
     missing = missing_for([cell.learner for _, cell in todo])
     if missing:
         raise ExperimentError(missing)
+    out = check_output_dir(out, "--out")
+    workers = workers or os.cpu_count() or 1
+    for sweep in sweeps.values():  # refuse a folder holding other cells before any work
+        prepare_folder(sweep, folder_of(out, sweep))
     _announce(figures, profile, sweeps, todo, out, workers, address)
     meta = {"profile": profile.name, "seeds": list(next(iter(sweeps.values())).settings.seeds),
             "commit": git_commit()}

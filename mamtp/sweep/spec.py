@@ -66,6 +66,7 @@ from pathlib import Path
 from typing import Any
 
 from mamtp_mj.config import ConfigError, Table
+from mamtp_mj.evaluation.scripted import Baseline  # the scripted baselines: one list of names
 from mamtp_mj.sim3d.sensors import SensorPreset
 from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
 from training.config import (
@@ -91,14 +92,6 @@ class Sim(StrEnum):
 
     TWO_D = "2d"
     THREE_D = "3d"
-
-
-class Baseline(StrEnum):
-    """Scripted policies evaluated on the same episodes as the trained ones."""
-
-    PURSUIT = "pursuit"
-    PN = "pn"
-    ENCIRCLE = "encircle"  # beyond the paper: for evaders faster than the pursuers
 
 
 @dataclass(frozen=True)
