@@ -95,15 +95,33 @@ def test_no_reference_outside_the_repository():
     assert not hits, report("references to something outside the repository", hits)
 
 
+# a path cited at a commit as git names it, COMMIT:PATH (`git show 977c9c0:PATH`): it must exist there
+AT_COMMIT = re.compile(r"\b([0-9a-f]{7,40}):$")
+
+
 def mentioned_paths(line: str) -> list[str]:
-    """Repository paths with a file extension named on one line, placeholders left out."""
+    """Repository paths with a file extension named on one line, placeholders left out; a path
+    cited at a commit comes as ``COMMIT:PATH``."""
     out = []
     for match in REPO_PATH.finditer(line):
         token = match.group().rstrip(".")
         if any(mark in token for mark in PLACEHOLDER_MARKS) or not PATH_END.search(token):
             continue
-        out.append(token)
+        at = AT_COMMIT.search(line[:match.start()])
+        out.append(f"{at.group(1)}:{token}" if at else token)
     return out
+
+
+def exists_at_commit(spec: str) -> bool:
+    return subprocess.run(["git", "cat-file", "-e", spec], cwd=ROOT, capture_output=True).returncode == 0
+
+
+@lru_cache(maxsize=1)
+def full_history() -> bool:
+    """Whether the checkout has its history (a shallow clone cannot check COMMIT:PATH citations)."""
+    out = subprocess.run(["git", "rev-parse", "--is-shallow-repository"], cwd=ROOT,
+                         capture_output=True, text=True)
+    return out.returncode == 0 and out.stdout.strip() == "false"
 
 
 def test_mentioned_repository_paths_exist():
@@ -112,7 +130,11 @@ def test_mentioned_repository_paths_exist():
     for path, lines in text_files():
         for number, line in enumerate(lines, 1):
             for token in mentioned_paths(line):
-                if token not in files and not (ROOT / token).exists():
+                if ":" in token:
+                    found = exists_at_commit(token) or not full_history()
+                else:
+                    found = token in files or (ROOT / token).exists()
+                if not found:
                     hits.append(f"{path}:{number}: {token}")
     assert not hits, report("mentioned paths that do not exist", hits)
 
@@ -144,6 +166,17 @@ def test_the_rules_catch_what_they_are_for():
     assert mentioned_paths("`mamtp_mj/sim2d/pursuit2d.py`.") == ["mamtp_mj/sim2d/pursuit2d.py"]
     assert mentioned_paths("results/sim2sim_*/x.json configs/NAME.toml runs/a/b.pt") == []
     assert mentioned_paths("docs/") == []
+    old = "configs" + "/train/x.toml"  # split, so that this file does not cite it
+    assert mentioned_paths(f"git show 977c9c0:{old}") == [f"977c9c0:{old}"]
+    assert mentioned_paths(f"see 977c9c0: {old}") == [old]
     cited = [s for m in CITATION.finditer("docs/design.md §3 and §8, docs/design.md §3.2")
              for s in SECTION_NUMBER.findall(m.group(1))]
     assert cited == ["3", "8", "3.2"]
+
+
+def test_a_path_at_a_commit_is_looked_up_there():
+    repository_files()  # skips outside a git checkout
+    if not full_history():
+        pytest.skip("a shallow clone")
+    assert exists_at_commit("977c9c0:" + "configs/train/3v3_dao_matd3_margin" + ".toml")
+    assert not exists_at_commit("977c9c0:" + "configs/train/x" + ".toml")
