@@ -132,3 +132,27 @@ def test_the_rules_catch_what_they_are_for():
     assert out_values("```bash\nmamtp train C --out runs/x   # --out y\n```") == ["runs/x"]
     assert is_placeholder("DIR") and is_placeholder("FILE.mp4") and not is_placeholder("runs/DIR")
     assert commands("a  # b\n\n  c d\n") == ["a", "c d"]
+
+
+def table_rows_of_wrong_width(source: str) -> list[str]:
+    """Rows of the markdown tables whose cell count differs from their header's (an unescaped
+    ``|`` inside a cell splits it)."""
+    bad, width = [], None
+    for line in source.splitlines():
+        if not line.startswith("|"):
+            width = None
+            continue
+        cells = len(re.split(r"(?<!\\)\|", line.strip())) - 2
+        if width is None:
+            width = cells
+        elif cells != width:
+            bad.append(line[:80])
+    return bad
+
+
+def test_every_table_row_has_its_header_width():
+    pages = [README, *sorted((ROOT / "docs").rglob("*.md"))]
+    bad = {p.name: rows for p in pages if (rows := table_rows_of_wrong_width(p.read_text(encoding="utf-8")))}
+    assert bad == {}
+    assert table_rows_of_wrong_width("| a | b |\n|---|---|\n| `x \\| y` | z |\n") == []
+    assert table_rows_of_wrong_width("| a | b |\n|---|---|\n| `x | y` | z |\n") == ["| `x | y` | z |"]
