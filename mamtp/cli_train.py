@@ -3,7 +3,6 @@ a field of the config's ``[train]`` table (the sweep's spelling)."""
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -43,10 +42,10 @@ def config_with_train(config: str | Path, train: dict[str, Any]) -> str | Path |
     the path itself when ``train`` is empty, else the parsed tables, checked (the file first)."""
     if not train:
         return config
-    from training.config import load_config
+    from training.config import load_config, read_tables
 
     load_config(config)  # the file's own errors first, naming it
-    raw = tomllib.loads(Path(config).read_text())
+    raw = read_tables(config)  # over its base, if it names one
     merged = {**raw, "train": {**raw.get("train", {}), **train}}
     load_config(merged)  # then the overrides' values, before anything is created
     return merged
