@@ -54,6 +54,21 @@ def _not_ours(path: Path, reason: str) -> CheckpointError:
     return CheckpointError(f"{str(path)!r} is not a mamtp checkpoint ({reason})")
 
 
+def is_sb3_model(path: str | Path) -> bool:
+    """Whether ``path`` is a file saved by SB3's ``model.save`` (a zip archive whose first member
+    is SB3's ``data``; a torch file's is ``<name>/data.pkl``). Read without SB3; a truncated
+    model still counts."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+    except OSError:
+        return False
+    if len(head) < 30 or head[:4] != _ZIP_MAGIC:
+        return False
+    name_length = int.from_bytes(head[26:28], "little")
+    return head[30:30 + name_length] == b"data"
+
+
 def load_checked(path: str | Path, kinds: tuple[str, ...] = ("train", "policy")) -> dict:
     """Load a checkpoint with ``weights_only=True`` and check its format tag and kind; anything
     else (random bytes, text, a truncated file, a torch file of something else) is refused with
@@ -69,8 +84,6 @@ def load_checked(path: str | Path, kinds: tuple[str, ...] = ("train", "policy"))
         raise _not_ours(p, "an empty file")
     if head != _ZIP_MAGIC:
         raise _not_ours(p, "not a torch file")
-    from training.ppo import is_sb3_model  # training.ppo imports this module
-
     if is_sb3_model(p):
         raise _not_ours(p, "an SB3 model (a PPO policy), not a MATD3 checkpoint")
     try:

@@ -229,7 +229,7 @@ class PPOLearner(LearnerEntry):
 
     def recognizes(self, path: str | Path) -> bool:
         """An SB3 model file, or a run folder with ``ppo_shared.zip`` and no MATD3 policy."""
-        from training.ppo import is_sb3_model
+        from training.checkpoint import is_sb3_model
 
         path = Path(path)
         if path.is_dir():

@@ -40,7 +40,6 @@ from training.checkpoint import CheckpointError
 MODEL_FILE = "ppo_shared.zip"
 CONFIG_FILE = "ppo.toml"
 INSTALL_HINT = "pip install -e .[sb3]"
-_LOCAL_HEADER = b"PK\x03\x04"  # a zip archive's first local file header
 
 
 class PPOConfigError(ConfigError):
@@ -86,21 +85,6 @@ def require_sb3() -> None:
     missing = sb3_missing()
     if missing:
         raise SB3Missing(missing)
-
-
-def is_sb3_model(path: str | Path) -> bool:
-    """Whether ``path`` is a file saved by SB3's ``model.save`` (a zip archive whose first member
-    is SB3's ``data``; a torch file's is ``<name>/data.pkl``). Read without SB3; a truncated
-    model still counts."""
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(64)
-    except OSError:
-        return False
-    if len(head) < 30 or head[:4] != _LOCAL_HEADER:
-        return False
-    name_length = int.from_bytes(head[26:28], "little")
-    return head[30:30 + name_length] == b"data"
 
 
 def make_vec_env(task: TaskConfig, envs: int) -> Any:

@@ -53,8 +53,9 @@ def test_success_another_error_and_a_folder_that_was_there_keep_their_folders(tm
 
 def test_experiment_without_stable_baselines3_writes_nothing(tmp_path, capsys, monkeypatch):
     """The missing extra is found before the output folder or any sweep.toml is written."""
-    monkeypatch.setattr("mamtp.experiments.run.sb3_missing",
-                        lambda: "the PPO learner needs stable_baselines3: pip install -e .[sb3]")
+    monkeypatch.setattr("mamtp.experiments.run.missing_for",
+                        lambda names: ("the PPO learner needs stable_baselines3: pip install -e .[sb3]"
+                                       if "ppo" in names else None))
     out = tmp_path / "exp"
     assert main(["experiment", "fig9", "--profile", "smoke", "--out", str(out)]) == 2
     assert "pip install -e .[sb3]" in capsys.readouterr().err

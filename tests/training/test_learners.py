@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mamtp_mj.task import TaskConfig
-from training import ppo
+from training import checkpoint, ppo
 from training.learners import (
     FORMAT_ORDER,
     LEARNERS,
@@ -139,19 +139,19 @@ def test_matd3_snapshots_are_the_runs_saved_policies_in_order(tmp_path):
 
 # ---- telling formats apart ----
 def test_an_sb3_model_is_told_from_a_torch_file_without_sb3(tmp_path):
-    assert ppo.is_sb3_model(sb3_like_zip(tmp_path / "m.zip"))
+    assert checkpoint.is_sb3_model(sb3_like_zip(tmp_path / "m.zip"))
     torch.save({"a": 1}, tmp_path / "t.pt")
-    assert not ppo.is_sb3_model(tmp_path / "t.pt")
+    assert not checkpoint.is_sb3_model(tmp_path / "t.pt")
     with zipfile.ZipFile(tmp_path / "other.zip", "w") as zf:
         zf.writestr("x/data.pkl", "{}")
-    assert not ppo.is_sb3_model(tmp_path / "other.zip")
+    assert not checkpoint.is_sb3_model(tmp_path / "other.zip")
     (tmp_path / "text").write_text("data" * 20)
     (tmp_path / "short").write_bytes(b"PK\x03\x04")
     for name in ("text", "short", "absent", ""):
-        assert not ppo.is_sb3_model(tmp_path / name)
+        assert not checkpoint.is_sb3_model(tmp_path / name)
     head = (tmp_path / "m.zip").read_bytes()[:40]  # a truncated model is still one
     (tmp_path / "cut.zip").write_bytes(head)
-    assert ppo.is_sb3_model(tmp_path / "cut.zip")
+    assert checkpoint.is_sb3_model(tmp_path / "cut.zip")
 
 
 def test_learner_of_tells_a_ppo_run_from_a_matd3_one(tmp_path):
@@ -262,7 +262,7 @@ def test_importing_the_learners_needs_no_sb3_and_using_ppo_is_one_line(tmp_path)
 from pathlib import Path
 from mamtp_mj.task import TaskConfig
 from training.learners import LEARNERS, Learner, Run
-from training import ppo
+from training import checkpoint, ppo
 entry = LEARNERS[Learner.PPO]
 print(entry.missing())
 for use in (lambda: entry.train(TaskConfig().to_dict(), {{}}, [Run(0, Path({str(tmp_path)!r}) / "r")]),
