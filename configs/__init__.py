@@ -1,1 +1,1 @@
-"""TOML task presets of mamtp (installed as the package ``mamtp_configs``)."""
+"""TOML task presets of mamtp (installed as the package ``mamtp.configs``)."""

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from training.ppo import make_vec_env, sb3_missing, shared_policy
+from mamtp.training.ppo import make_vec_env, sb3_missing, shared_policy
 
 
 def make_task(relative_speed: float = 1.0, task_file: str | None = None):

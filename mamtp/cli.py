@@ -94,7 +94,7 @@ def resolve_policy(policy: str | None, checkpoint: str | None, task_source: str 
     A scripted ``policy`` runs on the given task (default task; ``pn`` and ``encircle`` with
     ``observe_rates`` on). Otherwise the ``checkpoint`` (default: the shipped policy; a MATD3
     policy file or run folder, or a PPO run folder or its ``ppo_shared.zip``: the learner is
-    told from the file, ``training.learners``) runs on its own task, or on ``task_source``;
+    told from the file, ``mamtp.training.learners``) runs on its own task, or on ``task_source``;
     ``overrides`` apply to either.
     """
     if policy is not None:  # pn and encircle read the rate entries: observe_rates on
@@ -102,8 +102,8 @@ def resolve_policy(policy: str | None, checkpoint: str | None, task_source: str 
         return scripted, task, SCRIPTED[policy]
     import torch
 
-    from training.evaluate import SHIPPED_POLICIES, checkpoint_path
-    from training.learners import learner_of
+    from mamtp.training.evaluate import SHIPPED_POLICIES, checkpoint_path
+    from mamtp.training.learners import learner_of
 
     torch.set_num_threads(1)  # small actors: one thread is fastest, and workers fork safely
     path = checkpoint_path(checkpoint)
@@ -195,7 +195,7 @@ def train_task_overrides(task_source: str | None, overrides: Sequence[str]) -> d
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from training.run import train
+    from mamtp.training.run import train
 
     if args.config is None and args.resume is None:
         raise CliError("give a training CONFIG (e.g. configs/train/3v3_dao_matd3.toml) or --resume DIR")

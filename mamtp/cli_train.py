@@ -16,7 +16,7 @@ PREFIXES = ("task", "train")
 def split_overrides(items: Iterable[str]) -> tuple[list[str], dict[str, Any]]:
     """(the task's ``FIELD=VALUE`` items, the train fields -> values) of ``--set`` items; an
     unknown train field or prefix is a one-line error naming it."""
-    from training.config import TRAIN_FIELDS, TRAIN_TABLE
+    from mamtp.training.config import TRAIN_FIELDS, TRAIN_TABLE
 
     task: list[str] = []
     train: dict[str, Any] = {}
@@ -42,7 +42,7 @@ def config_with_train(config: str | Path, train: dict[str, Any]) -> str | Path |
     the path itself when ``train`` is empty, else the parsed tables, checked (the file first)."""
     if not train:
         return config
-    from training.config import load_config, read_tables
+    from mamtp.training.config import load_config, read_tables
 
     load_config(config)  # the file's own errors first, naming it
     raw = read_tables(config)  # over its base, if it names one

@@ -1,7 +1,7 @@
 """Config tables: frozen dataclasses built from a mapping (TOML, ``--set``), checked field by field.
 
 One mechanism for every table of a config file: the task (:mod:`mamtp_mj.task`) and the training
-hyperparameters (``training.config``). A table is a frozen dataclass with a :class:`Table`
+hyperparameters (``mamtp.training.config``). A table is a frozen dataclass with a :class:`Table`
 beside it; its ``__post_init__`` calls :meth:`Table.check_types` (type checks and the few
 lossless conversions below), then its own value checks through :meth:`Table.fail` /
 :meth:`Table.check`. :meth:`Table.from_dict` builds it from a mapping, refusing unknown keys.

@@ -126,7 +126,7 @@ class PursuitEpisode:
 
     ``collision_distance`` (m): pursuer-pursuer collisions are judged at this centre distance,
     the task's R_i by default; a training environment may widen it (``TrainConfig.
-    collision_margin``, ``training.environment``), never narrow it.
+    collision_margin``, ``mamtp.training.environment``), never narrow it.
     """
 
     def __init__(self, task: TaskConfig, dynamics: Dynamics, seed: Seed = None,

@@ -1,11 +1,11 @@
 """Files: atomic writes and up-front checks that an output place can be written.
 
-The lowest layer of ``mamtp_mj`` (it imports only :mod:`controllers.atomic`); every layer above
+The lowest layer of ``mamtp_mj`` (it imports only :mod:`mamtp.controllers.atomic`); every layer above
 the controllers writes through it. Every file the project writes goes through
 :func:`atomic_output` (or its shorthands here): the data lands in a temporary file beside the
 target, which then replaces the target in one ``os.replace``, so a reader never sees a partial
 file, even after a crash or a Ctrl-C. :func:`atomic_output` itself lives in
-:mod:`controllers.atomic`, the bottom of the tree, so that the controllers' compiled libraries
+:mod:`mamtp.controllers.atomic`, the bottom of the tree, so that the controllers' compiled libraries
 use the same helper without importing upward.
 """
 
@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from controllers.atomic import atomic_output
+from mamtp.controllers.atomic import atomic_output
 
 __all__ = ["OutputError", "atomic_output", "check_output_dir", "check_output_file", "save_figure",
            "write_bytes_atomic", "write_text_atomic"]

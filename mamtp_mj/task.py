@@ -318,12 +318,12 @@ def task_to_toml(task: TaskConfig) -> str:
 
 def list_presets() -> list[str]:
     """Names of the shipped TOML presets (``configs/NAME.toml``)."""
-    root = resources.files("mamtp_configs")
+    root = resources.files("mamtp.configs")
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
 def preset_path(name: str) -> Path | None:
     """Path of a shipped preset given its name (``3v3_repulsive_v1.0_policy3``), or None."""
     stem = name[:-5] if name.endswith(".toml") else name
-    candidate = resources.files("mamtp_configs") / f"{Path(stem).name}.toml"
+    candidate = resources.files("mamtp.configs") / f"{Path(stem).name}.toml"
     return Path(str(candidate)) if candidate.is_file() else None

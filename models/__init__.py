@@ -1,1 +1,1 @@
-"""MJCF models of mamtp (installed as the package ``mamtp_models``)."""
+"""MJCF models of mamtp (installed as the package ``mamtp.models``)."""

@@ -37,8 +37,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.fixture(scope="session")
 def quad_xml() -> str:
-    """Path of the shipped quadrotor MJCF (``models/quadrotor.xml``, installed as mamtp_models)."""
-    return str(resources.files("mamtp_models") / "quadrotor.xml")
+    """Path of the shipped quadrotor MJCF (``models/quadrotor.xml``, installed as mamtp.models)."""
+    return str(resources.files("mamtp.models") / "quadrotor.xml")
 
 
 @pytest.fixture(scope="session")
@@ -52,6 +52,6 @@ def quad_model(quad_xml: str):
 @pytest.fixture(scope="session")
 def quad_params(quad_model):
     """The controller's physical parameters read from :func:`quad_model`."""
-    from controllers.quad_model import QuadParams
+    from mamtp.controllers.quad_model import QuadParams
 
     return QuadParams.from_mjmodel(quad_model)

@@ -21,16 +21,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+from mamtp.training.networks import StackedMLP, flat_skip, skip_pairs
+from mamtp.training.priors import prior_from_file
 
 from mamtp_mj.files import atomic_output
-from training.networks import StackedMLP, flat_skip, skip_pairs
-from training.priors import prior_from_file
 
 if TYPE_CHECKING:
+    from mamtp.training.config import TrainConfig
+    from mamtp.training.matd3 import MATD3
+    from mamtp.training.replay import ReplayBuffer
+
     from mamtp_mj.task import TaskConfig
-    from training.config import TrainConfig
-    from training.matd3 import MATD3
-    from training.replay import ReplayBuffer
 
 FORMAT = "mamtp-matd3"
 VERSION = 1

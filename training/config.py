@@ -68,7 +68,7 @@ class DaoLeaderPick(StrEnum):
     EVALUATED = "evaluated"  # beyond the paper: each actor evaluated as every pursuer's leader
 
 
-# The fields that only decide which policy a finished run delivers (training.run.deliver),
+# The fields that only decide which policy a finished run delivers (mamtp.training.run.deliver),
 # never how it trains: finished runs can be delivered again under other values.
 DELIVERY_FIELDS = ("average_last", "final_leader", "final_leader_episodes", "final_leader_by")
 
@@ -143,7 +143,7 @@ class TrainConfig:
     #   (the scripted PN pursuer's gains, mamtp_mj.evaluation.scripted)
     pn_pursuit_gain: float = PN_PURSUIT_GAIN  # pure-pursuit share of the pn_prior (alpha_iT / w_max)
     encircle_prior: bool = False  # beyond the paper: actor = tanh(residual + atanh(a_enc(o))),
-    #   a_enc the scripted encircle pursuer's action (training.priors; needs observe_rates; the
+    #   a_enc the scripted encircle pursuer's action (mamtp.training.priors; needs observe_rates; the
     #   MLP's output layer starts at zero, so an untrained actor flies encircle)
     residual_bound: float = 0.0  # with the prior: the MLP's part of the actor's pre-activation is
     #   residual_bound * tanh(MLP(o)), so the actor stays within reach of its prior (0: unbounded)

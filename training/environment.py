@@ -1,7 +1,7 @@
 """The training environment: the task's episode, a 2D dynamics, and the training aids.
 
 The simulators (``Pursuit2D``, ``LaggedPursuit2D``, ``Pursuit3D``) take no training-only
-argument; the trainer builds its environment here from a :class:`~training.config.TrainConfig`:
+argument; the trainer builds its environment here from a :class:`~mamtp.training.config.TrainConfig`:
 
 * ``collision_margin`` (m) widens the centre distance at which two pursuers collide to
   ``body_diameter + collision_margin`` (an episode option, ``PursuitEpisode.collision_distance``);
@@ -14,12 +14,12 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from mamtp.training.config import TrainConfig
 
 from mamtp_mj.episode import Dynamics, PursuitEpisode
 from mamtp_mj.sim2d.lagged2d import LaggedKinematics2D
 from mamtp_mj.sim2d.pursuit2d import Kinematics2D
 from mamtp_mj.task import TaskConfig
-from training.config import TrainConfig
 
 EnvSeed = int | Sequence[int] | Sequence[np.random.Generator]
 

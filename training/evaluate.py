@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from mamtp.training.checkpoint import CheckpointError, read_policy
+from mamtp.training.checkpoint import checkpoint_info as read_checkpoint_info
+from mamtp.training.networks import StackedMLP
 
 from mamtp_mj.task import TaskConfig
-from training.checkpoint import CheckpointError, read_policy
-from training.checkpoint import checkpoint_info as read_checkpoint_info
-from training.networks import StackedMLP
 
 Policy = Callable[[np.ndarray], np.ndarray]
 

@@ -6,9 +6,9 @@ folder is finished, lists the policy files of a run folder (role ``final``, and 
 the learner keeps one), its snapshots, and loads a policy for evaluation as the callable the
 evaluators take (``obs [B, n, obs_dim] -> actions [B, n]``).
 
-* ``matd3``: the project's trainer (``training.run``), MATD3 or DAO-MATD3 (``train.algo``; one
+* ``matd3``: the project's trainer (``mamtp.training.run``), MATD3 or DAO-MATD3 (``train.algo``; one
   entry: the same run folder either way). Several seeds train side by side in one process.
-* ``ppo``: Stable-Baselines3 PPO shared by the pursuers (``training.ppo``; the optional extra
+* ``ppo``: Stable-Baselines3 PPO shared by the pursuers (``mamtp.training.ppo``; the optional extra
   ``sb3``, needed to train or load, not to import this module).
 
 An unknown learner name is refused here, in one line (:func:`learner`).
@@ -37,7 +37,7 @@ class Learner(StrEnum):
     """What trains a run folder."""
 
     MATD3 = "matd3"  # the project's trainer: MATD3 or DAO-MATD3 (train.algo)
-    PPO = "ppo"  # Stable-Baselines3 PPO shared by the pursuers ([ppo], training.ppo)
+    PPO = "ppo"  # Stable-Baselines3 PPO shared by the pursuers ([ppo], mamtp.training.ppo)
 
 
 class LearnerError(ValueError):
@@ -123,7 +123,7 @@ class LearnerEntry(ABC):
 
 
 class MATD3Learner(LearnerEntry):
-    """The project's trainer (``training.run``; side by side: ``training.side_by_side``)."""
+    """The project's trainer (``mamtp.training.run``; side by side: ``mamtp.training.side_by_side``)."""
 
     name = Learner.MATD3
     table = "train"
@@ -137,8 +137,8 @@ class MATD3Learner(LearnerEntry):
         """Side by side in this process (``side_by_side``, and more than one run) when none has
         started or all stopped at one checkpoint; else each alone (a fresh start, or a resume
         from its own ``checkpoint.pt``)."""
-        from training.run import RunError
-        from training.side_by_side import train_side_by_side
+        from mamtp.training.run import RunError
+        from mamtp.training.side_by_side import train_side_by_side
 
         started = [(r.run_dir / "checkpoint.pt").is_file() for r in runs]
         if len(runs) < 2 or not side_by_side or any(started) != all(started):
@@ -157,7 +157,7 @@ class MATD3Learner(LearnerEntry):
 
     def _alone(self, task: Mapping[str, Any], settings: Mapping[str, Any], run: Run,
                progress: bool, tensorboard: bool) -> dict[str, Any]:
-        from training import run as trainer  # looked up at the call (tests stand in for train)
+        from mamtp.training import run as trainer  # looked up at the call (tests stand in for train)
 
         if (run.run_dir / "checkpoint.pt").is_file() and (run.run_dir / "config.toml").is_file():
             return trainer.train(None, resume=run.run_dir, progress=progress,
@@ -168,7 +168,7 @@ class MATD3Learner(LearnerEntry):
 
     @staticmethod
     def _config(task: Mapping[str, Any], settings: Mapping[str, Any]) -> Any:
-        from training.config import load_config
+        from mamtp.training.config import load_config
 
         return load_config({"task": dict(task), "train": dict(settings)})
 
@@ -176,7 +176,7 @@ class MATD3Learner(LearnerEntry):
         return summary.get("episodes") == settings["episodes"]
 
     def snapshots(self, run_dir: str | Path) -> list[tuple[int, Path]]:
-        from training.checkpoint import snapshots
+        from mamtp.training.checkpoint import snapshots
 
         return snapshots(run_dir)
 
@@ -185,18 +185,18 @@ class MATD3Learner(LearnerEntry):
         return True
 
     def trained_task(self, path: str | Path) -> dict[str, Any]:
-        from training.evaluate import checkpoint_info
+        from mamtp.training.evaluate import checkpoint_info
 
         return dict(checkpoint_info(path).get("task", {}))
 
     def load_policy(self, path: str | Path, task: TaskConfig) -> Policy:
-        from training.evaluate import load_policy
+        from mamtp.training.evaluate import load_policy
 
         return load_policy(path, task)
 
 
 class PPOLearner(LearnerEntry):
-    """Stable-Baselines3 PPO (``training.ppo``). It keeps no checkpoint: an unfinished run
+    """Stable-Baselines3 PPO (``mamtp.training.ppo``). It keeps no checkpoint: an unfinished run
     starts again; runs train one after the other."""
 
     name = Learner.PPO
@@ -205,7 +205,7 @@ class PPOLearner(LearnerEntry):
     run_files = ("ppo_shared.zip", "ppo.toml", SUMMARY_FILE)
 
     def missing(self) -> str | None:
-        from training import ppo
+        from mamtp.training import ppo
 
         return ppo.sb3_missing()
 
@@ -214,7 +214,7 @@ class PPOLearner(LearnerEntry):
               tensorboard: bool = False) -> list[dict[str, Any]]:
         """Each run from scratch (``side_by_side``, ``progress`` and ``tensorboard`` have no
         PPO counterpart)."""
-        from training import ppo
+        from mamtp.training import ppo
 
         ppo.require_sb3()
         cfg, task_cfg = ppo.PPO_TABLE.from_dict(dict(settings)), task_from_dict(dict(task))
@@ -229,7 +229,7 @@ class PPOLearner(LearnerEntry):
 
     def recognizes(self, path: str | Path) -> bool:
         """An SB3 model file, or a run folder with ``ppo_shared.zip`` and no MATD3 policy."""
-        from training.checkpoint import is_sb3_model
+        from mamtp.training.checkpoint import is_sb3_model
 
         path = Path(path)
         if path.is_dir():
@@ -238,12 +238,12 @@ class PPOLearner(LearnerEntry):
         return is_sb3_model(path)
 
     def trained_task(self, path: str | Path) -> dict[str, Any]:
-        from training.ppo import trained_task
+        from mamtp.training.ppo import trained_task
 
         return trained_task(path)
 
     def load_policy(self, path: str | Path, task: TaskConfig) -> Policy:
-        from training.ppo import load_ppo_policy
+        from mamtp.training.ppo import load_ppo_policy
 
         return load_ppo_policy(path, task)
 

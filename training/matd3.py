@@ -33,11 +33,11 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+from mamtp.training.config import TrainConfig
+from mamtp.training.networks import Prior, StackedMLP, flat_skip
+from mamtp.training.replay import Batch
 
 from mamtp_mj.task import Obs, TaskConfig
-from training.config import TrainConfig
-from training.networks import Prior, StackedMLP, flat_skip
-from training.replay import Batch
 
 
 def td_target(
@@ -202,7 +202,7 @@ class MATD3(Learners):
         joint = n_agents * obs_dim + n_agents
         hidden = list(cfg.hidden)
         self.actor_skip = actor_skip  # fixed skip of the actors (the config's prior), flat pairs
-        self.actor_prior = actor_prior  # fixed scripted prior of the actors (training.priors)
+        self.actor_prior = actor_prior  # fixed scripted prior of the actors (mamtp.training.priors)
         bound = cfg.residual_bound
         self.actor = StackedMLP(n_agents, [obs_dim, *hidden, 1], out_tanh=True,
                                 generator=self.gen, skip=actor_skip, residual_bound=bound,
@@ -290,7 +290,7 @@ class MATD3(Learners):
 class StackedMATD3(Learners):
     """K :class:`MATD3` learners of one config stacked on the group axis (:class:`Learners`'
     layout), for one batched update of all of them (the side-by-side trainer,
-    :mod:`training.side_by_side`). The learners must be in lockstep (the same update count:
+    :mod:`mamtp.training.side_by_side`). The learners must be in lockstep (the same update count:
     one Adam step count). Each learner draws its smoothing noise from its own generator.
     While stacked, the K :class:`MATD3` objects are stale: :meth:`sync` writes learner k's
     slices back into it.

@@ -1,4 +1,4 @@
-"""The PPO learner (``learner = "ppo"``, ``training.learners``): Stable-Baselines3 PPO with one
+"""The PPO learner (``learner = "ppo"``, ``mamtp.training.learners``): Stable-Baselines3 PPO with one
 policy shared by every pursuer, through SuperSuit (the recipe of ``examples/sb3_ppo.py``, which
 imports it).
 
@@ -31,11 +31,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mamtp.training.checkpoint import CheckpointError
 
 from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.files import write_bytes_atomic, write_text_atomic
 from mamtp_mj.task import TaskConfig
-from training.checkpoint import CheckpointError
 
 MODEL_FILE = "ppo_shared.zip"
 CONFIG_FILE = "ppo.toml"
@@ -205,7 +205,7 @@ def model_path(path: str | Path) -> Path:
 
 def load_model(path: str | Path) -> Any:
     """The SB3 PPO model of ``path`` (a model file or a PPO run folder), on the CPU. One line
-    (:class:`~training.checkpoint.CheckpointError`) for a missing or damaged model, and for
+    (:class:`~mamtp.training.checkpoint.CheckpointError`) for a missing or damaged model, and for
     one whose extra is not installed (:class:`SB3Missing`)."""
     path = model_path(path)
     if not path.is_file():

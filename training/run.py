@@ -7,7 +7,7 @@ counters, best and final evaluation), ``metrics.csv`` (one row per evaluation),
 ``checkpoint.pt`` + ``replay.pt`` (the full state, for ``--resume``), ``policy.pt`` (actors +
 leader, for ``mamtp eval``), ``policy_best.pt`` (the best evaluation's),
 ``snapshots/policy_epNNNNNN.pt`` (every evaluated policy), ``returns.png`` and ``steps.png``.
-The checkpoint format is :mod:`training.checkpoint`'s. SIGINT (Ctrl-C) or SIGTERM while
+The checkpoint format is :mod:`mamtp.training.checkpoint`'s. SIGINT (Ctrl-C) or SIGTERM while
 training writes a checkpoint at the end of the current step and raises ``KeyboardInterrupt``:
 ``--resume`` continues from there.
 """
@@ -31,12 +31,7 @@ from typing import Any
 
 import numpy as np
 import torch
-
-from mamtp_mj.evaluation.episodes import evaluate_2d
-from mamtp_mj.files import OutputError, check_output_dir, write_text_atomic
-from mamtp_mj.rules.events import Outcome
-from mamtp_mj.task import Obs, TaskConfig, task_from_dict
-from training.checkpoint import (
+from mamtp.training.checkpoint import (
     TrainState,
     averaged_policy,
     policy_payload,
@@ -47,7 +42,7 @@ from training.checkpoint import (
     save_training,
     snapshots,
 )
-from training.config import (
+from mamtp.training.config import (
     Algo,
     DaoLeaderPick,
     FinalLeader,
@@ -58,12 +53,17 @@ from training.config import (
     read_run_config,
     read_tables,
 )
-from training.environment import training_env_fn
-from training.evaluate import actor_policy
-from training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader, set_lr_factor
-from training.plots import plot_curves
-from training.priors import actor_prior
-from training.replay import ReplayBuffer
+from mamtp.training.environment import training_env_fn
+from mamtp.training.evaluate import actor_policy
+from mamtp.training.matd3 import MATD3, actor_prior_skip, add_noise, pick_leader, set_lr_factor
+from mamtp.training.plots import plot_curves
+from mamtp.training.priors import actor_prior
+from mamtp.training.replay import ReplayBuffer
+
+from mamtp_mj.evaluation.episodes import evaluate_2d
+from mamtp_mj.files import OutputError, check_output_dir, write_text_atomic
+from mamtp_mj.rules.events import Outcome
+from mamtp_mj.task import Obs, TaskConfig, task_from_dict
 
 Config = str | Path | dict | tuple[TaskConfig, TrainConfig]
 RESUMABLE = ("episodes", "device")  # train fields a resume may change

@@ -3,9 +3,9 @@
 On a CPU a small MATD3 update is mostly per-call overhead, so :func:`train_side_by_side` trains
 the K seeds of one sweep cell together: the K x B training environments are one batched
 ``Pursuit2D`` (its per-environment streams the concatenation of the K learners' own), and the
-learners in lockstep (the same update count) are one :class:`training.matd3.StackedMATD3` of
+learners in lockstep (the same update count) are one :class:`mamtp.training.matd3.StackedMATD3` of
 K n actors and 2 K n critics, for acting and for the updates. Everything else is per learner,
-exactly as :func:`training.run.train` keeps it: its run folder, seed, replay buffer, Adam
+exactly as :func:`mamtp.training.run.train` keeps it: its run folder, seed, replay buffer, Adam
 moments, exploration and sampling streams, DAO leader, schedule and episode count. Each
 learner's run is the one ``train(config, out_dir=out_dirs[k], seed=seeds[k])`` gives, bit for
 bit (tests/training/test_side_by_side.py).
@@ -23,13 +23,10 @@ from typing import Any
 
 import numpy as np
 import torch
-
-from mamtp_mj.evaluation.episodes import evaluate_2d
-from mamtp_mj.sim2d.pursuit2d import env_generators
-from training.checkpoint import checkpoint_info
-from training.config import read_run_config
-from training.matd3 import StackedMATD3, set_lr_factor
-from training.run import (
+from mamtp.training.checkpoint import checkpoint_info
+from mamtp.training.config import read_run_config
+from mamtp.training.matd3 import StackedMATD3, set_lr_factor
+from mamtp.training.run import (
     Config,
     Run,
     RunError,
@@ -50,6 +47,9 @@ from training.run import (
     warming_up,
     writes_due,
 )
+
+from mamtp_mj.evaluation.episodes import evaluate_2d
+from mamtp_mj.sim2d.pursuit2d import env_generators
 
 
 def train_side_by_side(

@@ -4,8 +4,8 @@ its cost per quad per call. The same flights are the tests of tests/sim3d/test_c
 The command chain is the 2D model's (docs/design.md §3 and §8): policy action -> ``step_heading`` ->
 ``pursuer_velocity`` (the very functions of :mod:`mamtp_mj.rules.motion`) -> velocity set-point held
 for the policy step, yaw set-point turning at a constant rate from the old heading to the new
-one (:func:`controllers.tracking.interpolate_heading`), altitude ``task.altitude`` ->
-:class:`controllers.tracking.TrackingController` at every physics step (500 Hz) -> thrusts.
+one (:func:`mamtp.controllers.tracking.interpolate_heading`), altitude ``task.altitude`` ->
+:class:`mamtp.controllers.tracking.TrackingController` at every physics step (500 Hz) -> thrusts.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from controllers.quad_model import QuadParams, hover_thrusts
-from controllers.tracking import CMD_DIM, Gains, TrackingController, policy_setpoints
+from mamtp.controllers.quad_model import QuadParams, hover_thrusts
+from mamtp.controllers.tracking import CMD_DIM, Gains, TrackingController, policy_setpoints
 from mamtp_mj.rules.motion import pursuer_velocity, step_heading, wrap_angle
 from mamtp_mj.sim3d.estimator import Navigator
 from mamtp_mj.sim3d.scene import model_path

@@ -1,9 +1,9 @@
 """The MATD3 update as a Python loop over agents, on separate per-agent layers: the numerical
-reference of :class:`training.matd3.MATD3`'s batched update (tests/training) and the baseline
+reference of :class:`mamtp.training.matd3.MATD3`'s batched update (tests/training) and the baseline
 of the batching benchmark (:func:`mamtp.bench.train.updates_per_second`).
 
 It lives beside the benchmark, not in the trainer: the trainer has one update
-(:class:`training.matd3.Learners`), and the application may not import ``tests/``. It honours
+(:class:`mamtp.training.matd3.Learners`), and the application may not import ``tests/``. It honours
 every option that update honours (``critic_grad_clip`` by ``torch.nn.utils.clip_grad_norm_``
 per network, an independent oracle of the stacked per-network clip).
 """
@@ -13,9 +13,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from training.matd3 import MATD3, td_target
-from training.networks import StackedMLP, add_skip
-from training.replay import Batch
+from mamtp.training.matd3 import MATD3, td_target
+from mamtp.training.networks import StackedMLP, add_skip
+from mamtp.training.replay import Batch
 
 
 class LoopMLP(nn.Module):

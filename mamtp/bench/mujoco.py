@@ -118,8 +118,8 @@ def bench_mujoco(
 
 def _shipped():
     """The shipped task and policy (mamtp/bench is the top layer: it may import training)."""
+    from mamtp.training.evaluate import checkpoint_info, load_policy
     from mamtp_mj.task import task_from_dict
-    from training.evaluate import checkpoint_info, load_policy
 
     task = task_from_dict(checkpoint_info(None)["task"])
     return task, load_policy(None, task)

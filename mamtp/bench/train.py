@@ -18,12 +18,12 @@ from typing import Any
 import torch
 
 from mamtp.bench.loop_matd3 import LoopMATD3
-from training.config import TrainConfig, load_config
-from training.matd3 import MATD3, StackedMATD3, actor_prior_skip
-from training.replay import Batch
+from mamtp.training.config import TrainConfig, load_config
+from mamtp.training.matd3 import MATD3, StackedMATD3, actor_prior_skip
+from mamtp.training.replay import Batch
 
-SHIPPED_CONFIG = Path(str(resources.files("mamtp_configs") / "train" / "3v3_dao_matd3_pn.toml"))
-SHIPPED_RUN = Path(str(resources.files("training") / "shipped" / "run.json"))
+SHIPPED_CONFIG = Path(str(resources.files("mamtp.configs") / "train" / "3v3_dao_matd3_pn.toml"))
+SHIPPED_RUN = Path(str(resources.files("mamtp.training") / "shipped" / "run.json"))
 
 
 def _random_batch(gen: torch.Generator, b: int, n: int, d: int, device: str) -> Batch:
@@ -39,7 +39,7 @@ def updates_per_second(
 ) -> dict[str, float]:
     """Gradient updates/s of the batched update and of the per-agent loop, interleaved in
     ``rounds`` slices so that both see the same machine load (``actor_skip``: the config's
-    prior, as ``training.matd3.actor_prior_skip`` gives it)."""
+    prior, as ``mamtp.training.matd3.actor_prior_skip`` gives it)."""
     agent = MATD3(n, obs_dim, cfg, seed=0, actor_skip=actor_skip)
     loop = LoopMATD3(agent)
     gen = torch.Generator().manual_seed(0)
@@ -65,8 +65,8 @@ def seed_batch_speedup(seeds: int = 4, episodes: int = 300, config: Path = SHIPP
     """Wall time of ``seeds`` seeds trained one after another alone (``train``) over that of
     the same seeds side by side (``train_side_by_side``), same ``episodes`` (evaluation and
     checkpoints left out but at the end), one torch thread, measured in this call."""
-    from training.run import train
-    from training.side_by_side import train_side_by_side
+    from mamtp.training.run import train
+    from mamtp.training.side_by_side import train_side_by_side
 
     task, cfg = load_config(config)
     cfg = cfg.replace(episodes=episodes, eval_every=10**9, eval_episodes=1,
@@ -154,7 +154,7 @@ def bench_train(episodes: int = 200, quick: bool = False) -> dict[str, Any]:
             cfg.replace(batch_size=batch), n, d, seconds=0.5 if quick else 2.0, actor_skip=skip)
     torch.set_num_threads(threads_before)
 
-    from training.run import train
+    from mamtp.training.run import train
 
     with tempfile.TemporaryDirectory() as tmp:
         bench_cfg = cfg.replace(episodes=episodes, eval_every=10**9, eval_episodes=1,

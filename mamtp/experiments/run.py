@@ -21,8 +21,8 @@ from typing import Any
 from mamtp.cli_args import positive_int
 from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Profile, baseline_cost_s, unit_cost_s
 from mamtp.sweep.spec import Sweep, parse_seeds
+from mamtp.training.learners import missing_for
 from mamtp_mj.files import check_output_dir, write_text_atomic
-from training.learners import missing_for
 
 ALL = "all"
 META_FILE = "experiment.json"

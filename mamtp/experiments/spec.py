@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from mamtp.sweep.spec import Learner, Sweep, build_sweep, grid_fields
+from mamtp.training.learners import learner
 from mamtp_mj.task import LARGE_TEAM
-from training.learners import learner
 
 EPISODE = "episode"  # the x field of the curves over training (Fig. 10 and 11)
 TEAM = "pursuers n = evaders m"
@@ -39,7 +39,7 @@ class Figure:
 
     @property
     def file(self) -> Path:
-        return Path(str(resources.files("mamtp_configs"))) / "experiments" / f"{self.name}.toml"
+        return Path(str(resources.files("mamtp.configs"))) / "experiments" / f"{self.name}.toml"
 
     @property
     def curves(self) -> bool:
@@ -196,7 +196,7 @@ class LearnerCost:
     snapshots: Callable[[Any], int]
 
 
-# every learner of training.learners has one (test_experiments checks it)
+# every learner of mamtp.training.learners has one (test_experiments checks it)
 LEARNER_COSTS = {
     Learner.MATD3: LearnerCost(_matd3_steps_factor, _matd3_train_s,
                                lambda cell: cell.train.episodes // cell.train.eval_every + 1),

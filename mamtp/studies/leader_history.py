@@ -103,8 +103,8 @@ def run_history(run_dir: Path, task: Any, episodes: int, seed: int, progress: bo
     ``seed``, with the leader each snapshot had and the index of the first pick."""
     from tqdm import tqdm
 
-    from training.checkpoint import read_policy, snapshots
-    from training.evaluate import actor_policy
+    from mamtp.training.checkpoint import read_policy, snapshots
+    from mamtp.training.evaluate import actor_policy
 
     policies = [(e, read_policy(path)) for e, path in snapshots(run_dir)]
     leaders = [-1 if pf.leader is None else pf.leader for _, pf in policies]
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     import torch
 
-    from training.config import read_run_config
+    from mamtp.training.config import read_run_config
 
     torch.set_num_threads(1)
     study = Path(check_output_dir(args.study))

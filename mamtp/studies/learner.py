@@ -34,12 +34,12 @@ from typing import Any
 
 import numpy as np
 
+from mamtp.training.checkpoint import snapshots
+from mamtp.training.config import DELIVERY_FIELDS, load_config, read_run_config, train_from_dict
+from mamtp.training.evaluate import load_policy
 from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.files import atomic_output, check_output_dir, write_text_atomic
 from mamtp_mj.task import parse_overrides, parse_value, task_from_dict
-from training.checkpoint import snapshots
-from training.config import DELIVERY_FIELDS, load_config, read_run_config, train_from_dict
-from training.evaluate import load_policy
 
 EVAL_SEED = 7  # the study's evaluation episodes: neither a training nor train.eval_seed
 
@@ -111,16 +111,16 @@ def rank_band(runs: list[list[dict[str, Any]]]) -> dict[str, Any]:
 def delivered_band(dirs: list[Path], out: Path, task: Any, rule: Any, episodes: int, seed: int
                    ) -> dict[str, Any]:
     """The band of the policies the runs deliver: for each evaluation of the last half, the
-    policy a run stopped there would deliver (``training.run.deliver``: the weight average of
+    policy a run stopped there would deliver (``mamtp.training.run.deliver``: the weight average of
     its snapshots, the final leader picked), written to ``out/seed<k>/policy_epNNNNNN.pt``
     and evaluated on ``episodes`` episodes of ``seed`` of ``task``. Each run delivers by its
-    own ``config.toml`` with the ``training.config.DELIVERY_FIELDS`` of train config ``rule``
+    own ``config.toml`` with the ``mamtp.training.config.DELIVERY_FIELDS`` of train config ``rule``
     (the study's), which do not change training. ``out/rule.json`` records them: a rerun reuses
     the policies made by the same rule and makes them again for another. Matched by rank, as
     :func:`snapshot_band`."""
     import shutil
 
-    from training.run import deliver
+    from mamtp.training.run import deliver
 
     fields = {f: getattr(rule, f) for f in DELIVERY_FIELDS}
     stamp = json.dumps(fields, default=str, sort_keys=True)
@@ -222,9 +222,9 @@ def leader_scores(path: Path, task: Any, cfg: Any, episodes: int, seed: int,
     ``pick_episodes`` episodes of the trainer's evaluation seed, as ``final_leader =
     "evaluated"`` scores them (``pick_<N>``); for MATD3 the same of every pursuer flying its
     own actor under ``own``."""
-    from training.checkpoint import read_policy
-    from training.evaluate import actor_policy
-    from training.run import final_candidates
+    from mamtp.training.checkpoint import read_policy
+    from mamtp.training.evaluate import actor_policy
+    from mamtp.training.run import final_candidates
 
     actor = read_policy(path).actor
     evals = [("report", episodes, seed, {})] + [
@@ -264,7 +264,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     import torch
 
-    from training.side_by_side import train_side_by_side
+    from mamtp.training.side_by_side import train_side_by_side
 
     torch.set_num_threads(1)
     out = check_output_dir(args.out)

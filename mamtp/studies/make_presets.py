@@ -13,7 +13,7 @@ from typing import Any
 
 from mamtp_mj.task import TaskConfig
 
-OUT = Path(str(resources.files("mamtp_configs")))
+OUT = Path(str(resources.files("mamtp.configs")))
 KEYS = ("n_pursuers", "n_evaders", "relative_speed", "evader_path", "allocation",
         "reassign_every", "max_steps", "dt", "apf", "avoid_radius", "apf_gamma")
 NV9 = {"n_pursuers": 9, "n_evaders": 9}

@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from mamtp.training.evaluate import checkpoint_info, load_policy
 from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.evaluation.scripted import proportional_navigation_policy, pure_pursuit_policy
 from mamtp_mj.files import OutputError, check_output_file, write_text_atomic
 from mamtp_mj.task import TaskConfig, task_from_dict
-from training.evaluate import checkpoint_info, load_policy
 
 SCRIPTED = (("scripted pure pursuit", "scripted"), ("scripted proportional navigation", "scripted-pn"))
 

@@ -25,9 +25,9 @@ import tomli_w
 from mamtp.sweep.records import latest, read_rows, write_outputs
 from mamtp.sweep.spec import SWEEP_TABLE, Sweep, SweepError, changed_cells
 from mamtp.sweep.unit import Unit, run_cell, store_returned_files
+from mamtp.training.learners import missing_for
+from mamtp.training.ppo import PPO_TABLE
 from mamtp_mj.files import check_output_dir, write_text_atomic
-from training.learners import missing_for
-from training.ppo import PPO_TABLE
 
 RETRIES = 2  # Ray retries of a unit whose worker died, before it is recorded failed
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": "egl",

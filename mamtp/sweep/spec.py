@@ -29,7 +29,7 @@ base = "configs/train/3v3_matd3.toml"   # a training TOML under [task] and [trai
 evaluate_best = false                   # evaluate policy.pt only, not policy_best.pt as well
 snapshots = ["3d"]                      # also every evaluated policy of the training, here
 
-[ppo]                                   # the PPO learner's settings (training.ppo)
+[ppo]                                   # the PPO learner's settings (mamtp.training.ppo)
 timesteps = 120000
 
 [grid]
@@ -65,11 +65,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from mamtp_mj.config import ConfigError, Table
-from mamtp_mj.evaluation.scripted import Baseline  # the scripted baselines: one list of names
-from mamtp_mj.sim3d.sensors import SensorPreset
-from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
-from training.config import (
+from mamtp.training.config import (
     REMOVED_OPTIONS,
     TRAIN_FIELDS,
     TrainConfig,
@@ -79,8 +75,12 @@ from training.config import (
     merge_tables,
     read_tables,
 )
-from training.learners import Learner, LearnerError, learner
-from training.ppo import PPO_FIELDS, PPO_TABLE, PPOConfig
+from mamtp.training.learners import Learner, LearnerError, learner
+from mamtp.training.ppo import PPO_FIELDS, PPO_TABLE, PPOConfig
+from mamtp_mj.config import ConfigError, Table
+from mamtp_mj.evaluation.scripted import Baseline  # the scripted baselines: one list of names
+from mamtp_mj.sim3d.sensors import SensorPreset
+from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
 
 
 class SweepError(ConfigError):
@@ -99,7 +99,7 @@ class SweepSettings:
     """The ``[sweep]`` table. ``eval_seed``: the evaluation seed of every unit (the training's
     own evaluations, which pick the best policy, use ``train.eval_seed``, another seed).
     ``side_by_side``: the seeds of a cell train together in one process
-    (:func:`training.side_by_side.train_side_by_side`; the same runs, faster on a CPU).
+    (:func:`mamtp.training.side_by_side.train_side_by_side`; the same runs, faster on a CPU).
     ``base``: a training TOML under ``[task]`` and ``[train]`` ("": none). ``evaluate_best``:
     evaluate ``policy_best.pt`` beside ``policy.pt``. ``snapshots``: the sims in which every
     evaluated policy of a training (``snapshots/``) is also evaluated (curves over training)."""
@@ -325,7 +325,7 @@ def read_base(name: str) -> dict[str, dict[str, Any]]:
     path = Path(name)
     if not path.is_file():
         parts = path.parts[1:] if path.parts[:1] == ("configs",) else path.parts
-        installed = Path(str(resources.files("mamtp_configs"))).joinpath(*parts)
+        installed = Path(str(resources.files("mamtp.configs"))).joinpath(*parts)
         path = installed if installed.is_file() else path
     if not path.is_file():
         raise SweepError(f"sweep base {name!r} does not exist: give a training TOML, e.g. "
@@ -498,7 +498,7 @@ def _cell_changes(before: Mapping[str, Any], cell: Cell) -> list[str]:
                if before.get(key, default) != now.get(key, default)]
     for table in ("task", learner(cell.learner).table):
         # a field added since the sweep was written counts as its default; one removed since
-        # (training.config.REMOVED_OPTIONS) is dropped at its off value, refused at another
+        # (mamtp.training.config.REMOVED_OPTIONS) is dropped at its off value, refused at another
         recorded = dict(before.get(table, {}))
         if table == "train":
             recorded = drop_removed_options(recorded, source=f"cell {cell.id}")

@@ -1,6 +1,6 @@
 """One unit of a sweep: one (cell, seed). Train with the cell's learner, then evaluate.
 
-Everything that depends on the learner goes through its entry in ``training.learners``. A unit
+Everything that depends on the learner goes through its entry in ``mamtp.training.learners``. A unit
 trains into ``DIR/runs/<cell>/seed<k>/`` (MATD3: resuming from its last checkpoint when the
 folder holds one, starting afresh when it holds none; any learner: not at all when its
 ``run.json`` says it finished), then evaluates the learner's final (MATD3 ``policy.pt``, PPO
@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mamtp.training.learners import LEARNERS, Learner, LearnerEntry, Run, learner
 from mamtp_mj.evaluation.report import evaluation_report
 from mamtp_mj.files import write_bytes_atomic, write_text_atomic
 from mamtp_mj.task import TaskConfig, task_from_dict
-from training.learners import LEARNERS, Learner, LearnerEntry, Run, learner
 
 # small files of a run that travel back to the driver with the row (a cluster's workers may
 # write on another machine's disk); checkpoint.pt and replay.pt stay where they were written
@@ -52,7 +52,7 @@ class Unit:
 
     @property
     def entry(self) -> LearnerEntry:
-        """The unit's learner (``training.learners``)."""
+        """The unit's learner (``mamtp.training.learners``)."""
         return learner(self.learner)
 
     @property

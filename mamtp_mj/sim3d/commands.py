@@ -3,7 +3,7 @@
 The 2D model answers a heading-rate command at once; a quadrotor does not. Between two policy
 steps the chain gives the tracking controller, at each control tick, for every quad:
 - a velocity set-point: the pursuers' heading interpolated across the step
-  (:func:`controllers.tracking.policy_setpoints`), the evaders' path velocity, each braked in
+  (:func:`mamtp.controllers.tracking.policy_setpoints`), the evaders' path velocity, each braked in
   time before the arena border (a quad cannot stop dead as the 2D model does);
 - a yaw and yaw-rate set-point;
 - a centripetal acceleration feed-forward from the low-passed turn rate: a sustained turn gets
@@ -15,8 +15,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from mamtp.controllers.tracking import policy_setpoints
 
-from controllers.tracking import policy_setpoints
 from mamtp_mj.rules.motion import wrap_angle
 from mamtp_mj.task import TaskConfig
 

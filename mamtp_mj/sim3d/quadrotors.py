@@ -18,9 +18,9 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from mamtp.controllers.quad_model import QuadParams
+from mamtp.controllers.tracking import TrackingController
 
-from controllers.quad_model import QuadParams
-from controllers.tracking import TrackingController
 from mamtp_mj.episode import XY, Frame, Motion
 from mamtp_mj.rules.evaders import evader_step
 from mamtp_mj.rules.events import gather_targets

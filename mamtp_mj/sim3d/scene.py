@@ -34,10 +34,10 @@ _TOP_CAMERA_HEIGHT_PER_RADIUS = 14.0 / 5.0  # top camera height over arena radiu
 
 
 def model_path(name: str) -> Path:
-    """Path of an MJCF file shipped in ``mamtp_models`` (``"quadrotor.xml"``, ``"arena.xml"``)."""
-    path = resources.files("mamtp_models") / name
+    """Path of an MJCF file shipped in ``mamtp.models`` (``"quadrotor.xml"``, ``"arena.xml"``)."""
+    path = resources.files("mamtp.models") / name
     if not path.is_file():
-        raise ValueError(f"model {name!r} not found in mamtp_models; expected an .xml file there")
+        raise ValueError(f"model {name!r} not found in mamtp.models; expected an .xml file there")
     return Path(str(path))
 
 

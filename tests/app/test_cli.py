@@ -200,7 +200,7 @@ def test_train_takes_task_and_set(monkeypatch, tmp_path):
         seen.update(kwargs, config=config)
         return {"episodes": 0}
 
-    monkeypatch.setattr("training.run.train", fake_train)
+    monkeypatch.setattr("mamtp.training.run.train", fake_train)
     assert main(["train", "configs/train/3v3_matd3.toml", "--out", str(tmp_path / "run"),
                  "--set", "relative_speed=0.8", "--set", "n_evaders=2"]) == 0
     assert seen["task_overrides"] == {"relative_speed": 0.8, "n_evaders": 2}
@@ -212,7 +212,7 @@ def test_train_takes_task_and_set(monkeypatch, tmp_path):
 def test_checkpoint_names_pick_the_shipped_policies_and_dot_slash_a_local_folder():
     from pathlib import Path
 
-    from training.evaluate import SHIPPED_POLICIES, checkpoint_path
+    from mamtp.training.evaluate import SHIPPED_POLICIES, checkpoint_path
 
     assert checkpoint_path(None) == checkpoint_path("default") == SHIPPED_POLICIES["default"]
     assert checkpoint_path("fast") == SHIPPED_POLICIES["fast"] and SHIPPED_POLICIES["fast"].is_file()
@@ -240,19 +240,19 @@ def test_eval_and_render_checkpoint_fast_fly_in_mujoco(capsys, tmp_path):
 
 
 def _fake_train(monkeypatch):
-    """``training.run.train`` replaced by a recorder of its arguments."""
+    """``mamtp.training.run.train`` replaced by a recorder of its arguments."""
     seen = {}
 
     def fake_train(config, **kwargs):
         seen.update(kwargs, config=config)
         return {"episodes": 0}
 
-    monkeypatch.setattr("training.run.train", fake_train)
+    monkeypatch.setattr("mamtp.training.run.train", fake_train)
     return seen
 
 
 def test_train_takes_train_field_overrides_like_the_sweep(monkeypatch, tmp_path):
-    from training.config import load_config
+    from mamtp.training.config import load_config
 
     seen = _fake_train(monkeypatch)
     config = "configs/train/3v3_matd3.toml"

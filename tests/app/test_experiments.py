@@ -94,12 +94,13 @@ def test_the_time_model_steps_factor_by_learner_and_its_cap():
 
 
 def test_every_learner_has_a_cost_model_and_the_estimates_follow_its_policies():
-    """One cost model per learner of training.learners; a unit evaluates each policy file its
+    """One cost model per learner of mamtp.training.learners; a unit evaluates each policy file its
     learner keeps (MATD3: final and best, PPO: final) and its snapshots (PPO: none)."""
     from dataclasses import replace
 
+    from mamtp.training.learners import Learner
+
     from mamtp.experiments.spec import LEARNER_COSTS, _eval_s, unit_cost_s
-    from training.learners import Learner
 
     assert set(LEARNER_COSTS) == set(Learner)
     sweep = figure_sweep(FIGURES["fig9"], PROFILES["quick"])

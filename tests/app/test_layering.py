@@ -1,9 +1,11 @@
 """The tree reads bottom to top as the layers, no import runs upward, and no imports form a cycle.
 
-``controllers`` (``controllers.atomic``, the atomic write, at its bottom) <- ``mamtp_mj.files``
-<- ``mamtp_mj.config`` <- ``mamtp_mj.task`` <- ``mamtp_mj.rules`` <- ``mamtp_mj.sim2d`` <-
-``mamtp_mj.sim3d`` <- ``mamtp_mj.evaluation`` (and the PettingZoo adapter, and the package facade
-``mamtp_mj``) <- ``training`` <- ``mamtp`` (command line, benchmarks, studies).
+``mamtp.controllers`` (``mamtp.controllers.atomic``, the atomic write, at its bottom) <-
+``mamtp_mj.files`` <- ``mamtp_mj.config`` <- ``mamtp_mj.task`` <- ``mamtp_mj.rules`` <-
+``mamtp_mj.episode`` <- ``mamtp_mj.sim2d`` <- ``mamtp_mj.sim3d`` <- ``mamtp_mj.evaluation`` (and
+the PettingZoo adapter, and the package facade ``mamtp_mj``) <- ``mamtp.training`` <- ``mamtp``
+(command line, benchmarks, studies). The folders ``controllers/`` and ``training/`` are the
+packages ``mamtp.controllers`` and ``mamtp.training`` (pyproject.toml's package-dir).
 A module may import its own layer and the layers below it, never one above. Within a layer the
 modules' imports form no cycle. Function-local (lazy) imports count for both rules: a lazy
 import still runs the imported module, and a pair of modules that import each other, lazily or
@@ -23,22 +25,24 @@ ROOT = Path(__file__).resolve().parents[2]
 
 # (module prefix, layer); the longest matching prefix decides
 LAYERS = {
-    "controllers": 0,  # controllers.atomic: the atomic write, used by every layer
-    "mamtp_mj.files": 1,  # writers and output checks on controllers.atomic
+    "mamtp.controllers": 0,  # mamtp.controllers.atomic: the atomic write, used by every layer
+    "mamtp_mj.files": 1,  # writers and output checks on mamtp.controllers.atomic
     "mamtp_mj.config": 2,
     "mamtp_mj.task": 3,
     "mamtp_mj.rules": 4,
     "mamtp_mj.allocation": 4,
-    "mamtp_mj.episode": 4.5,  # the task's episode: above the rules, below every dynamics
-    "mamtp_mj.sim2d": 5,
-    "mamtp_mj.sim3d": 6,
-    "mamtp_mj.evaluation": 7,
-    "mamtp_mj.pettingzoo_env": 7,
-    "mamtp_mj": 7,  # the package facade (lazy public names)
-    "training": 8,
-    "mamtp": 9,
+    "mamtp_mj.episode": 5,  # the task's episode: above the rules, below every dynamics
+    "mamtp_mj.sim2d": 6,
+    "mamtp_mj.sim3d": 7,
+    "mamtp_mj.evaluation": 8,
+    "mamtp_mj.pettingzoo_env": 8,
+    "mamtp_mj": 8,  # the package facade (lazy public names)
+    "mamtp.training": 9,
+    "mamtp": 10,
 }
-PACKAGES = ("controllers", "mamtp_mj", "training", "mamtp")
+# the folders of the import packages (pyproject.toml maps controllers/ and training/ into mamtp)
+FOLDERS = {"mamtp.controllers": "controllers", "mamtp_mj": "mamtp_mj", "mamtp.training": "training",
+           "mamtp": "mamtp"}
 
 
 def layer_of(module: str) -> int | None:
@@ -48,10 +52,22 @@ def layer_of(module: str) -> int | None:
 
 
 def module_name(path: Path) -> str:
+    """The dotted import name of a project file (``training/run.py``: ``mamtp.training.run``)."""
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts.pop()
-    return ".".join(parts)
+    package = next(name for name, folder in FOLDERS.items() if folder == parts[0])
+    return ".".join([package, *parts[1:]])
+
+
+def source_path(dotted: str) -> Path:
+    """Where a dotted project name lives in the tree (a package folder, or a module less .py)."""
+    parts = dotted.split(".")
+    for cut in range(len(parts), 0, -1):  # the longest package prefix with a folder of its own
+        folder = FOLDERS.get(".".join(parts[:cut]))
+        if folder is not None:
+            return ROOT.joinpath(folder, *parts[cut:])
+    return ROOT.joinpath(*parts)
 
 
 def imported_modules(path: Path) -> list[tuple[int, str]]:
@@ -81,7 +97,7 @@ def imports_of(source: str, module: str, is_package: bool = False,
 
 
 def _is_project_module(dotted: str) -> bool:
-    where = ROOT / Path(*dotted.split("."))
+    where = source_path(dotted)
     return where.with_suffix(".py").exists() or where.is_dir()
 
 
@@ -116,7 +132,7 @@ def import_graph() -> dict[str, set[str]]:
 
 
 def project_files() -> list[Path]:
-    return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
+    return sorted(p for folder in FOLDERS.values() for p in (ROOT / folder).rglob("*.py"))
 
 
 def test_every_project_module_has_a_layer():
@@ -143,20 +159,32 @@ def test_models_hold_only_mjcf_and_their_readme():
     assert not code, f"models/ is data: {code}"
 
 
-@pytest.mark.parametrize("module, layer", [("mamtp_mj.rules.events", 4), ("mamtp.cli", 9),
-                                           ("mamtp_mj", 7), ("numpy", None), ("mamtp_mjx", None)])
+@pytest.mark.parametrize("module, layer", [("mamtp_mj.rules.events", 4), ("mamtp.cli", 10),
+                                           ("mamtp_mj", 8), ("mamtp.training.run", 9),
+                                           ("mamtp.controllers.atomic", 0), ("numpy", None),
+                                           ("mamtp_mjx", None), ("training.run", None)])
 def test_layer_of_matches_the_longest_prefix(module, layer):
     assert layer_of(module) == layer
 
 
-PROBE = "def f():\n    from training.run import train\n    return train\n"
+@pytest.mark.parametrize("path, module", [("training/run.py", "mamtp.training.run"),
+                                          ("controllers/__init__.py", "mamtp.controllers"),
+                                          ("mamtp/cli.py", "mamtp.cli"),
+                                          ("mamtp_mj/rules/events.py", "mamtp_mj.rules.events")])
+def test_folders_map_to_their_import_names_and_back(path, module):
+    assert module_name(ROOT / path) == module
+    where = ROOT / path
+    assert source_path(module) == (where.parent if where.name == "__init__.py" else where.with_suffix(""))
+
+
+PROBE = "def f():\n    from mamtp.training.run import train\n    return train\n"
 
 
 def test_an_upward_import_is_caught():
     """A lazy import of the trainer from the rules' layer is found, with nothing written."""
     found = [t for _, t in imports_of(PROBE, "mamtp_mj.rules._layering_probe")
              if (layer_of(t) or 0) > layer_of("mamtp_mj.rules")]
-    assert found == ["training.run"]
+    assert found == ["mamtp.training.run"]
 
 
 def test_relative_imports_resolve_against_the_given_module():

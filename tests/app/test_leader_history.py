@@ -100,10 +100,11 @@ def test_a_tiny_dao_study_end_to_end(tmp_path: Path) -> None:
     k = run["first_pick"]
     assert run["leader"][k] >= 0 and all(v == -1 for v in run["leader"][:k])
     # each actor's success as leader is an evaluation of that snapshot with that leader
+    from mamtp.training.checkpoint import read_policy, snapshots
+    from mamtp.training.config import read_run_config
+    from mamtp.training.evaluate import actor_policy
+
     from mamtp_mj.evaluation.episodes import evaluate_2d
-    from training.checkpoint import read_policy, snapshots
-    from training.config import read_run_config
-    from training.evaluate import actor_policy
 
     task, _ = read_run_config(out / "seed3" / "config.toml")
     e, path = snapshots(out / "seed3")[-1]

@@ -9,13 +9,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from mamtp.training.config import TrainConfig
+from mamtp.training.run import train
 
 from mamtp.studies import results
 from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.evaluation.scripted import proportional_navigation_policy, pure_pursuit_policy
 from mamtp_mj.task import TaskConfig
-from training.config import TrainConfig
-from training.run import train
 
 TASK_A = TaskConfig(max_steps=20)  # 3v3, short episodes
 TASK_B = TaskConfig(n_pursuers=2, n_evaders=2, max_steps=20)

@@ -143,9 +143,9 @@ def test_a_field_added_since_a_cell_was_recorded_is_a_change_only_off_its_defaul
 
 def test_a_cell_recorded_with_a_since_removed_option_off_is_unchanged_and_on_is_refused():
     """The committed sweep.toml files (results/experiments/sweeps) hold the options retired
-    since (training.config.REMOVED_OPTIONS) at their off values: those cells are unchanged; a
+    since (mamtp.training.config.REMOVED_OPTIONS) at their off values: those cells are unchanged; a
     cell that had one on is refused in one line naming the option's last commit."""
-    from training.config import REMOVED_OPTIONS, TrainConfigError
+    from mamtp.training.config import REMOVED_OPTIONS, TrainConfigError
 
     old = sweep_of().to_dict()
     for cell in old["resolved"]:
@@ -168,7 +168,7 @@ def test_a_finished_run_is_not_trained_again(tmp_path, monkeypatch):
     def no_training(*args, **kwargs):
         raise AssertionError("trained again")
 
-    monkeypatch.setattr("training.run.train", no_training)
+    monkeypatch.setattr("mamtp.training.run.train", no_training)
     assert train_cell([unit]) == [{"episodes": 4, "wall_s": 1.0}]
     (unit.run_dir / "run.json").write_text(json.dumps({"episodes": 2}))  # stopped short: trains
     with pytest.raises(AssertionError, match="trained again"):

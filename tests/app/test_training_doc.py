@@ -7,7 +7,7 @@ import dataclasses
 import re
 from pathlib import Path
 
-from training.config import TrainConfig
+from mamtp.training.config import TrainConfig
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "training.md"
 # retired by issue 29 (docs/training.md, "Retired options"); gone from TrainConfig once merged

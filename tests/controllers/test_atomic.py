@@ -6,8 +6,8 @@ from __future__ import annotations
 import stat
 
 import pytest
+from mamtp.controllers import atomic, tracking
 
-from controllers import atomic, tracking
 from mamtp_mj import files
 
 

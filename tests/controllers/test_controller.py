@@ -8,21 +8,21 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from controllers.quad_model import (
+from mamtp.controllers.quad_model import (
     QuadParams,
     dynamics,
     dynamics_with_motors,
     hover_state,
     hover_thrusts,
 )
-from controllers.tracking import (
+from mamtp.controllers.tracking import (
     Gains,
     TrackingController,
     allocate,
     interpolate_heading,
     policy_setpoints,
 )
+
 from mamtp.bench.controller import compose_quads
 
 

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mamtp.training.ppo import sb3_missing
 
 from mamtp_mj.task import TaskConfig
-from training.ppo import sb3_missing
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "examples" / "sb3_ppo.py"

@@ -18,7 +18,7 @@ from mamtp_mj.sim3d.scene import build_scene, model_path
 from mamtp_mj.task import TaskConfig
 
 MODEL_FILES = sorted(
-    p.name for p in resources.files("mamtp_models").iterdir() if p.name.endswith(".xml")
+    p.name for p in resources.files("mamtp.models").iterdir() if p.name.endswith(".xml")
 )
 WARNINGS = [w for name, w in mujoco.mjtWarning.__members__.items() if name != "mjNWARNING"]
 

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mamtp.training.config import TrainConfig
+from mamtp.training.run import training_env_fn
 
 from mamtp_mj.episode import PursuitEpisode
 from mamtp_mj.rules.events import Outcome
 from mamtp_mj.sim2d.lagged2d import LaggedKinematics2D, LaggedPursuit2D
 from mamtp_mj.sim2d.pursuit2d import Kinematics2D, Pursuit2D
 from mamtp_mj.task import TaskConfig
-from training.config import TrainConfig
-from training.run import training_env_fn
 
 
 def _steps(env, actions):
@@ -103,7 +103,7 @@ def test_a_wider_collision_distance_ends_near_misses():
 
 
 def test_the_simulators_take_no_training_aid():
-    # the training aids enter through the training environment (training.environment)
+    # the training aids enter through the training environment (mamtp.training.environment)
     task = TaskConfig()
     for cls in (Pursuit2D, LaggedPursuit2D):
         assert "collision_distance" not in inspect.signature(cls).parameters

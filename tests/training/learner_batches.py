@@ -6,9 +6,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-
-from training.matd3 import MATD3, StackedMATD3
-from training.replay import Batch
+from mamtp.training.matd3 import MATD3, StackedMATD3
+from mamtp.training.replay import Batch
 
 
 def random_batch(gen: torch.Generator, b: int, n: int, d: int, reward_std: float = 10.0

@@ -14,11 +14,7 @@ import pytest
 import torch
 from hypothesis import given
 from hypothesis import strategies as st
-
-from mamtp_mj.config import ConfigError, Table
-from mamtp_mj.evaluation.scripted import PN_GAIN, PN_PURSUIT_GAIN
-from mamtp_mj.task import TaskConfig
-from training.config import (
+from mamtp.training.config import (
     REMOVED_OPTIONS,
     TRAIN_FIELDS,
     TRAIN_TABLE,
@@ -31,6 +27,10 @@ from training.config import (
     read_run_config,
     train_from_dict,
 )
+
+from mamtp_mj.config import ConfigError, Table
+from mamtp_mj.evaluation.scripted import PN_GAIN, PN_PURSUIT_GAIN
+from mamtp_mj.task import TaskConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 INT_FIELDS = sorted(n for n, k in TRAIN_TABLE.kinds.items() if k.base is int)
@@ -261,7 +261,7 @@ def test_the_shipped_fast_run_with_reward_scale_off_still_reads() -> None:
 @pytest.mark.slow
 def test_an_old_run_folder_resumes(tmp_path: Path) -> None:
     """A run folder whose config.toml still holds the removed options (off) continues."""
-    from training.run import train
+    from mamtp.training.run import train
 
     task = TaskConfig(max_steps=25)
     cfg = TrainConfig(episodes=8, batch_size=32, replay_size=300, hidden=(16,), num_envs=4,

@@ -1,4 +1,4 @@
-"""Training configs inherit (training.config.read_tables): a TOML names a ``base`` by a path
+"""Training configs inherit (mamtp.training.config.read_tables): a TOML names a ``base`` by a path
 relative to itself and holds only what it changes; the shipped variants load exactly as their
 full copies at 977c9c0 did; missing bases, cycles and unknown keys are one-line errors."""
 
@@ -11,10 +11,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from mamtp_mj.config import ConfigError
-from mamtp_mj.task import TaskConfig
-from training.config import (
+from mamtp.training.config import (
     REMOVED_CONFIGS,
     TRAIN_TABLE,
     TrainConfig,
@@ -23,7 +20,10 @@ from training.config import (
     merge_tables,
     read_tables,
 )
-from training.run import resolve_config
+from mamtp.training.run import resolve_config
+
+from mamtp_mj.config import ConfigError
+from mamtp_mj.task import TaskConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "configs" / "train"

@@ -12,15 +12,15 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mamtp.training.checkpoint import policy_payload, read_policy, save_atomic
+from mamtp.training.config import TrainConfig, TrainConfigError
+from mamtp.training.matd3 import MATD3, StackedMATD3
+from mamtp.training.priors import PRIOR_CLIP, actor_prior, prior_from_file
+from mamtp.training.replay import Batch
 
 from mamtp.bench.loop_matd3 import LoopMATD3
 from mamtp_mj.evaluation.scripted import encircle_policy
 from mamtp_mj.task import TaskConfig
-from training.checkpoint import policy_payload, read_policy, save_atomic
-from training.config import TrainConfig, TrainConfigError
-from training.matd3 import MATD3, StackedMATD3
-from training.priors import PRIOR_CLIP, actor_prior, prior_from_file
-from training.replay import Batch
 
 TASK = TaskConfig(observe_rates=True, relative_speed=1.2, allocation="focus")
 CFG = TrainConfig(hidden=(16,), batch_size=32, encircle_prior=True, residual_bound=0.5)

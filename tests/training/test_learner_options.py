@@ -9,12 +9,12 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mamtp.training.config import TrainConfig, TrainConfigError
+from mamtp.training.matd3 import MATD3, set_lr_factor
+from mamtp.training.networks import StackedMLP
+from mamtp.training.run import open_run
 
 from mamtp_mj.task import TaskConfig
-from training.config import TrainConfig, TrainConfigError
-from training.matd3 import MATD3, set_lr_factor
-from training.networks import StackedMLP
-from training.run import open_run
 
 
 @settings(max_examples=25, deadline=None)
@@ -58,7 +58,7 @@ def test_average_last_outside_0_1_is_refused(value: float) -> None:
 def test_average_last_writes_the_mean_of_the_late_snapshots(tmp_path: Path) -> None:
     import json
 
-    from training.run import train
+    from mamtp.training.run import train
 
     cfg = TrainConfig(episodes=12, batch_size=32, replay_size=300, hidden=(8,), num_envs=4,
                       warmup_steps=64, updates_per_step=0.25, eval_every=4, eval_episodes=2,
@@ -75,7 +75,7 @@ def test_average_last_writes_the_mean_of_the_late_snapshots(tmp_path: Path) -> N
     for key, value in final["actor"].items():
         torch.testing.assert_close(value, (snaps[0]["actor"][key] + snaps[1]["actor"][key]) / 2)
     assert final["episode"] == 12 and final["leader"] == snaps[1]["leader"]
-    from training.evaluate import load_policy
+    from mamtp.training.evaluate import load_policy
 
     load_policy(run / "policy.pt", TaskConfig(max_steps=20))  # an ordinary policy file
 
@@ -115,7 +115,7 @@ def test_a_bad_lr_schedule_is_refused_in_one_line() -> None:
 
 
 def test_a_run_learns_at_the_scheduled_rate_of_its_episode(tmp_path: Path) -> None:
-    from training.run import learn
+    from mamtp.training.run import learn
 
     cfg = TrainConfig(episodes=100, num_envs=2, lr_schedule="linear", actor_lr=1e-4)
     run = open_run((TaskConfig(), cfg), tmp_path / "run", 0, None, None, None, None)
@@ -138,10 +138,10 @@ def test_final_leader_evaluated_makes_the_best_actor_as_leader_the_policys(
     import json
 
     import numpy as np
+    from mamtp.training.evaluate import load_policy
+    from mamtp.training.run import train
 
     from mamtp_mj.evaluation.episodes import evaluate_2d
-    from training.evaluate import load_policy
-    from training.run import train
 
     task = TaskConfig(max_steps=20)
     probe = np.random.default_rng(0).uniform(-1, 1, (4, 3, task.obs_dim)).astype(np.float32)
@@ -158,8 +158,8 @@ def test_final_leader_evaluated_makes_the_best_actor_as_leader_the_policys(
                       checkpoint_every=4, algo=algo, dao_epsilon=2, average_last=0.5,
                       final_leader="evaluated")
     summary = train((task, cfg), tmp_path / "run", seed=0, progress=False, evaluate_fn=fake_eval)
-    from training.checkpoint import read_policy
-    from training.evaluate import actor_policy
+    from mamtp.training.checkpoint import read_policy
+    from mamtp.training.evaluate import actor_policy
 
     actor = read_policy(tmp_path / "run" / "policy.pt").actor
     expected = [score(actor_policy(actor, m)) for m in range(3)]
@@ -196,8 +196,8 @@ def test_the_final_pick_scores_each_candidate_on_final_leader_episodes(
         leader: int | None) -> None:
     """Each candidate is scored once, on final_leader_episodes episodes of eval_seed (0:
     eval_episodes), by a stand-in evaluation returning ``scores`` in order; the best wins."""
-    from training.checkpoint import policy_payload, save_atomic
-    from training.run import pick_final_leader
+    from mamtp.training.checkpoint import policy_payload, save_atomic
+    from mamtp.training.run import pick_final_leader
 
     cfg = TrainConfig(algo=algo, hidden=(8,), num_envs=2, eval_episodes=2, eval_seed=5,
                       final_leader="evaluated", final_leader_episodes=pick_episodes)
@@ -226,9 +226,9 @@ def test_dao_leader_pick_evaluated_leads_with_the_best_actor_on_fresh_episodes(
     import csv
 
     import numpy as np
+    from mamtp.training.run import train
 
     from mamtp_mj.evaluation.episodes import evaluate_2d
-    from training.run import train
 
     task = TaskConfig(max_steps=20)
     probe = np.random.default_rng(0).uniform(-1, 1, (4, 3, task.obs_dim)).astype(np.float32)
@@ -297,7 +297,7 @@ def test_a_stacked_mlp_is_torchs_mlp_per_group(groups: int, seed: int, hidden: l
 ])
 def test_averaged_snapshots_are_those_of_the_last_fraction_of_a_run_of_that_length(
         tmp_path: Path, episode: int, average_last: float, expected: list[int]) -> None:
-    from training.run import averaged_snapshots
+    from mamtp.training.run import averaged_snapshots
 
     (tmp_path / "snapshots").mkdir()
     for e in [100, 200, 301, 400, 500, 600, 700, 800, 900, 1000, 1100, 1200, 1301, 1400, 1500]:
@@ -312,8 +312,8 @@ def test_final_leader_by_ranks_by_success_first_or_by_the_model_selection_score(
     """Stand-in evaluations (success, mean steps) of MATD3's candidates, by hand at 500 steps:
     own 0.99 / 220 (score 0.99 - 0.22 = 0.77), actor 0 0.98 / 180 (0.80), actor 1 1.00 / 240
     (0.76), actor 2 0.50 / 100 (0.40): success first takes actor 1, the score actor 0."""
-    from training.checkpoint import policy_payload, save_atomic
-    from training.run import pick_final_leader
+    from mamtp.training.checkpoint import policy_payload, save_atomic
+    from mamtp.training.run import pick_final_leader
 
     cfg = TrainConfig(algo="matd3", hidden=(8,), num_envs=2, eval_episodes=2,
                       final_leader="evaluated", final_leader_by=by)

@@ -1,4 +1,4 @@
-"""training.learners: every learner implements the one interface, the registry and the Learner
+"""mamtp.training.learners: every learner implements the one interface, the registry and the Learner
 enum match, run folders are told finished and listed by their files, a policy file or run folder
 is told apart by its format, MATD3's runs train alone or side by side as the sweep did, and PPO
 (the optional extra ``sb3``) is importable without it and refuses in one line when used."""
@@ -16,10 +16,8 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from mamtp_mj.task import TaskConfig
-from training import checkpoint, ppo
-from training.learners import (
+from mamtp.training import checkpoint, ppo
+from mamtp.training.learners import (
     FORMAT_ORDER,
     LEARNERS,
     Learner,
@@ -32,6 +30,8 @@ from training.learners import (
     learner_of,
     missing_for,
 )
+
+from mamtp_mj.task import TaskConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 INTERFACE = ("train", "complete", "recognizes", "trained_task", "load_policy")
@@ -171,14 +171,14 @@ def test_learner_of_tells_a_ppo_run_from_a_matd3_one(tmp_path):
 
 
 def test_the_matd3_loader_names_an_sb3_model_for_what_it_is(tmp_path):
-    from training.checkpoint import CheckpointError, load_checked
+    from mamtp.training.checkpoint import CheckpointError, load_checked
 
     with pytest.raises(CheckpointError, match="an SB3 model"):
         load_checked(sb3_like_zip(tmp_path / "ppo_shared.zip"))
 
 
 def test_the_matd3_entry_loads_as_the_evaluator_does():
-    from training.evaluate import checkpoint_info, load_policy, shipped_policy_path
+    from mamtp.training.evaluate import checkpoint_info, load_policy, shipped_policy_path
 
     path = shipped_policy_path()
     entry = learner_of(path)
@@ -193,7 +193,7 @@ def test_the_matd3_entry_loads_as_the_evaluator_does():
 @pytest.fixture
 def calls(monkeypatch):
     """Stand-ins for the trainer that record how they were called."""
-    from training.run import RunError
+    from mamtp.training.run import RunError
 
     log: list[tuple] = []
 
@@ -210,8 +210,8 @@ def calls(monkeypatch):
         log.append(("together", resume, [Path(d).name for d in out_dirs], seeds))
         return [{"episodes": 4}] * len(out_dirs)
 
-    monkeypatch.setattr("training.run.train", alone)
-    monkeypatch.setattr("training.side_by_side.train_side_by_side", together)
+    monkeypatch.setattr("mamtp.training.run.train", alone)
+    monkeypatch.setattr("mamtp.training.side_by_side.train_side_by_side", together)
     return log
 
 
@@ -261,8 +261,8 @@ def test_importing_the_learners_needs_no_sb3_and_using_ppo_is_one_line(tmp_path)
     code = BLOCK_SB3 + f"""
 from pathlib import Path
 from mamtp_mj.task import TaskConfig
-from training.learners import LEARNERS, Learner, Run
-from training import checkpoint, ppo
+from mamtp.training.learners import LEARNERS, Learner, Run
+from mamtp.training import checkpoint, ppo
 entry = LEARNERS[Learner.PPO]
 print(entry.missing())
 for use in (lambda: entry.train(TaskConfig().to_dict(), {{}}, [Run(0, Path({str(tmp_path)!r}) / "r")]),

@@ -7,11 +7,10 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from training.config import TrainConfig
-from training.matd3 import MATD3, td_target
-from training.replay import Batch, ReplayBuffer
-from training.run import store_transitions
+from mamtp.training.config import TrainConfig
+from mamtp.training.matd3 import MATD3, td_target
+from mamtp.training.replay import Batch, ReplayBuffer
+from mamtp.training.run import store_transitions
 
 
 def _chunk(start: int, b: int, n: int = 2, d: int = 3):

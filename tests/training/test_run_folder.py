@@ -15,14 +15,14 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from mamtp.training.checkpoint import CheckpointError, save_atomic
+from mamtp.training.config import TrainConfig, config_to_toml, load_config
+from mamtp.training.evaluate import checkpoint_info, load_policy
+from mamtp.training.replay import ReplayBuffer
+from mamtp.training.run import RunError, evaluation_score, train
 
 from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.task import TaskConfig
-from training.checkpoint import CheckpointError, save_atomic
-from training.config import TrainConfig, config_to_toml, load_config
-from training.evaluate import checkpoint_info, load_policy
-from training.replay import ReplayBuffer
-from training.run import RunError, evaluation_score, train
 
 TASK = TaskConfig(max_steps=25)  # short episodes: timeouts at 25 steps
 CFG = TrainConfig(
@@ -253,8 +253,7 @@ def test_out_that_is_a_file_or_not_writable_is_refused_before_any_work(tmp_path:
 # ---- 7. learning curves ----
 def _figures(monkeypatch: pytest.MonkeyPatch, metrics: Path, out: Path) -> list:
     import matplotlib.pyplot as plt
-
-    from training.plots import plot_curves
+    from mamtp.training.plots import plot_curves
 
     figs: list = []
     real_close = plt.close
@@ -271,7 +270,7 @@ def _figures(monkeypatch: pytest.MonkeyPatch, metrics: Path, out: Path) -> list:
 
 
 def _write_metrics(path: Path, episodes: list[int]) -> None:
-    from training.run import metrics_columns
+    from mamtp.training.run import metrics_columns
 
     cols = metrics_columns(3)
     with open(path, "w", newline="") as fh:
@@ -349,7 +348,7 @@ def test_a_missing_checkpoint_is_named(tmp_path: Path) -> None:
 
 
 def test_the_shipped_policy_still_loads_the_same() -> None:
-    from training.evaluate import shipped_policy_path
+    from mamtp.training.evaluate import shipped_policy_path
 
     obs = np.random.default_rng(4).normal(0, 0.3, (5, 3, 14)).astype(np.float32)
     task = TaskConfig(observe_rates=True)

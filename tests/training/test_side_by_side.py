@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import torch
 from learner_batches import random_batch, step_alone_and_stacked
+from mamtp.training.config import TrainConfig
+from mamtp.training.matd3 import MATD3, StackedMATD3
+from mamtp.training.run import RunError, train
+from mamtp.training.side_by_side import train_side_by_side
 
 from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.task import TaskConfig
-from training.config import TrainConfig
-from training.matd3 import MATD3, StackedMATD3
-from training.run import RunError, train
-from training.side_by_side import train_side_by_side
 
 TASK = TaskConfig(max_steps=25)  # short episodes: timeouts at 25 steps
 # the replay (300) fills after 75 steps (about 12 episodes): DAO picks leaders within the run
@@ -201,8 +201,9 @@ def test_a_signal_checkpoints_every_learner_then_interrupts(tmp_path: Path) -> N
 
 @pytest.mark.slow
 def test_the_benchmark_reports_the_seed_batch_speedup(tmp_path: Path) -> None:
+    from mamtp.training.config import config_to_toml
+
     from mamtp.bench.train import seed_batch_speedup, stacked_update_speedup
-    from training.config import config_to_toml
 
     (tmp_path / "tiny.toml").write_text(config_to_toml(TASK, CFG))
     out = seed_batch_speedup(2, episodes=8, config=tmp_path / "tiny.toml")

@@ -5,10 +5,10 @@ from __future__ import annotations
 import csv
 
 import pytest
+from mamtp.training.config import TrainConfig
+from mamtp.training.run import train
 
 from mamtp_mj.task import TaskConfig
-from training.config import TrainConfig
-from training.run import train
 
 TASK = TaskConfig(max_steps=20)
 CFG = TrainConfig(episodes=8, batch_size=32, replay_size=300, hidden=(16,), num_envs=2,

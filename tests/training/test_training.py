@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import torch
 from learner_batches import random_batch
+from mamtp.training.checkpoint import save_atomic
+from mamtp.training.config import TrainConfig, load_config, read_run_config, train_from_dict
+from mamtp.training.evaluate import load_policy
+from mamtp.training.matd3 import MATD3, pick_leader
+from mamtp.training.replay import Batch
+from mamtp.training.run import train
 
 from mamtp.bench.loop_matd3 import LoopMATD3
 from mamtp_mj.task import TaskConfig
-from training.checkpoint import save_atomic
-from training.config import TrainConfig, load_config, read_run_config, train_from_dict
-from training.evaluate import load_policy
-from training.matd3 import MATD3, pick_leader
-from training.replay import Batch
-from training.run import train
 
 TINY_TASK = TaskConfig(max_steps=25)  # short episodes: timeouts at 25 steps
 TINY = TrainConfig(
@@ -113,8 +113,9 @@ def test_a_pure_pursuit_skip_makes_a_zeroed_actor_a_pure_pursuit() -> None:
 def test_pn_prior_actor_starts_as_the_scripted_pn_pursuer() -> None:
     """pn_prior: an untrained actor (zeroed output layer) is tanh of the PN turn, which is the
     scripted PN pursuer wherever that one does not saturate."""
+    from mamtp.training.matd3 import actor_prior_skip
+
     from mamtp_mj.evaluation.scripted import proportional_navigation_policy
-    from training.matd3 import actor_prior_skip
 
     task = TaskConfig(observe_rates=True)
     cfg = TrainConfig(hidden=(8,), pn_prior=True)
@@ -130,7 +131,7 @@ def test_pn_prior_actor_starts_as_the_scripted_pn_pursuer() -> None:
 
 
 def test_pn_prior_needs_the_rates() -> None:
-    from training.config import TrainConfigError
+    from mamtp.training.config import TrainConfigError
 
     with pytest.raises(TrainConfigError, match="observe_rates"):
         TrainConfig(pn_prior=True).resolved(TaskConfig())
@@ -141,11 +142,11 @@ def test_pn_prior_needs_the_rates() -> None:
 def test_residual_bound_keeps_the_actor_within_reach_of_its_prior() -> None:
     """pre-activation = prior + bound * tanh(MLP): whatever the weights, |atanh(a) - prior| <=
     bound; a bound without a prior is refused."""
-    from training.config import TrainConfigError
+    from mamtp.training.config import TrainConfigError
 
     task = TaskConfig(observe_rates=True)
     cfg = TrainConfig(hidden=(8,), pn_prior=True, residual_bound=0.3)
-    from training.matd3 import actor_prior_skip
+    from mamtp.training.matd3 import actor_prior_skip
 
     agent = MATD3(3, task.obs_dim, cfg, actor_skip=actor_prior_skip(cfg, task))
     with torch.no_grad():
@@ -160,7 +161,7 @@ def test_residual_bound_keeps_the_actor_within_reach_of_its_prior() -> None:
 
 
 def test_skip_pairs_round_trip_and_refuse_odd_lengths() -> None:
-    from training.networks import flat_skip, skip_pairs
+    from mamtp.training.networks import flat_skip, skip_pairs
 
     assert skip_pairs([7, 10.0, 13, 5.0]) == ((7, 10.0), (13, 5.0))
     assert flat_skip(skip_pairs((7, 10.0))) == [7, 10.0]
@@ -332,8 +333,8 @@ def test_a_policy_file_from_before_the_rates_and_the_bound_still_loads(
 
 
 def test_bad_prior_settings_are_refused() -> None:
-    from training.config import TrainConfigError
-    from training.networks import StackedMLP
+    from mamtp.training.config import TrainConfigError
+    from mamtp.training.networks import StackedMLP
 
     for bad in ({"pn_prior": "false"}, {"pn_prior": True, "pn_gain": -1.0},
                 {"pn_gain": 3.0}, {"pursuit_prior": 1}):
@@ -397,7 +398,7 @@ def test_update_rate_benchmark_reports_both_variants() -> None:
 
 
 def test_turn_penalty_shapes_the_training_reward_by_hand() -> None:
-    from training.run import shaped_reward
+    from mamtp.training.run import shaped_reward
 
     rew = np.array([[1.0, 2.0, 3.0]], dtype=np.float32)
     obs = np.zeros((1, 3, TINY_TASK.obs_dim), dtype=np.float32)
