@@ -10,6 +10,7 @@ MuJoCo quadrotors (``mamtp_mj.sim3d.quadrotors``) each implement it, and the epi
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -167,6 +168,42 @@ class PursuitEpisode:
         """The present state, as the dynamics read it."""
         return Frame(self.p_pos, self.p_head, self.e_pos, self.e_alive, self.eta, self.assignment,
                      self._fresh, self.active)
+
+    # ---- state (exact resume) ----
+    _ARRAYS = ("p_pos", "p_head", "p_turn", "e_pos", "e_alive", "eta", "assignment", "steps",
+               "captures", "reassignments", "ep_return", "active", "_prev_p", "_prev_e", "_fresh")
+
+    def state_dict(self, rows: slice | None = None) -> dict[str, Any]:
+        """The full state of the environments ``rows`` (all when None): the episode's arrays
+        (copies), each environment's generator state (a JSON string: weights_only-safe) and the
+        dynamics' ``state_dict(rows)``. :meth:`load_state_dict` into an episode of the same task
+        and dynamics continues them bit for bit."""
+        rows = slice(None) if rows is None else rows
+        dyn = getattr(self.dynamics, "state_dict", None)
+        if dyn is None:
+            raise TypeError(f"{type(self.dynamics).__name__} keeps no state_dict: its "
+                            "environments cannot be saved")
+        return {"arrays": {name: np.array(getattr(self, name)[rows]) for name in self._ARRAYS},
+                "rngs": [json.dumps(g.bit_generator.state) for g in self._rngs[rows]],
+                "dynamics": dyn(rows), "ready": self._ready}
+
+    def load_state_dict(self, state: dict[str, Any], rows: slice | None = None) -> None:
+        """Put a :meth:`state_dict` into the environments ``rows`` (all when None); a shape
+        that does not fit raises a one-line ``ValueError``."""
+        rows = slice(None) if rows is None else rows
+        for name in self._ARRAYS:
+            mine, saved = getattr(self, name), np.asarray(state["arrays"][name])
+            if saved.shape != mine[rows].shape:
+                raise ValueError(f"saved episode array {name} has shape {saved.shape}, "
+                                 f"{mine[rows].shape} expected")
+            mine = mine.copy()  # a step may have left a view behind
+            mine[rows] = saved
+            setattr(self, name, mine)
+        rngs = list(range(self.num_envs))[rows]
+        for b, text in zip(rngs, state["rngs"], strict=True):
+            self._rngs[b].bit_generator.state = json.loads(text)
+        self.dynamics.load_state_dict(state["dynamics"], rows)  # type: ignore[attr-defined]
+        self._ready = bool(state["ready"])
 
     # ---- resets ----
     def reset(self, seed: Seed = None) -> np.ndarray:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -52,6 +53,19 @@ class LaggedKinematics2D(Kinematics2D):
         """From rest: an episode's first step (``frame.fresh``) flies the command at once."""
         self.p_vel[idx] = 0.0
         self.e_vel[idx] = 0.0
+
+    def state_dict(self, rows: slice | None = None) -> dict[str, Any]:
+        """The velocities [rows, n|m, 2] m/s of the environments ``rows`` (copies)."""
+        rows = slice(None) if rows is None else rows
+        return {"p_vel": np.array(self.p_vel[rows]), "e_vel": np.array(self.e_vel[rows])}
+
+    def load_state_dict(self, state: dict[str, Any], rows: slice | None = None) -> None:
+        """Put a :meth:`state_dict` into the environments ``rows``."""
+        rows = slice(None) if rows is None else rows
+        for name in ("p_vel", "e_vel"):
+            mine = getattr(self, name).copy()
+            mine[rows] = np.asarray(state[name])
+            setattr(self, name, mine)
 
     def advance(self, frame: Frame, act: np.ndarray, target0: np.ndarray) -> Motion:
         """Each velocity one lag step toward its 2D command, then the position along it."""

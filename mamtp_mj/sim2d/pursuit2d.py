@@ -39,6 +39,13 @@ class Kinematics2D:
     def reset(self, idx: np.ndarray, frame: Frame, rngs: Sequence[np.random.Generator]) -> None:
         """Nothing to do: the 2D state is the episode's."""
 
+    def state_dict(self, rows: slice | None = None) -> dict[str, Any]:
+        """No state of its own (the 2D state is the episode's)."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any], rows: slice | None = None) -> None:
+        """Nothing to restore."""
+
     def advance(self, frame: Frame, act: np.ndarray, target0: np.ndarray) -> Motion:
         """Heading integration + APF for the pursuers, the path for the alive evaders."""
         head1, _, p1 = pursuer_step(frame.p_pos, frame.p_head, act, target0, self.task,
