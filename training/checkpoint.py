@@ -10,9 +10,11 @@ rest of the run's state, so either loads as a policy.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import pickle
+import uuid
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -218,32 +220,125 @@ class TrainState:
     best_score: float = -math.inf  # of the best evaluation so far (policy_best.pt)
 
 
+CHECKPOINT_NAMES = ("checkpoint.new.pt", "checkpoint.pt", "checkpoint.prev.pt")
+REPLAY_NAMES = ("replay.new.pt", "replay.pt", "replay.prev.pt")
+
+
+def to_saved(obj: Any) -> Any:
+    """``obj`` (nested dicts, lists, numpy arrays, plain values) with every array a tensor: the
+    form ``torch.load(weights_only=True)`` reads back; :func:`from_saved` inverts it."""
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(np.array(obj))
+    if isinstance(obj, dict):
+        return {k: to_saved(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_saved(v) for v in obj]
+    return obj
+
+
+def from_saved(obj: Any) -> Any:
+    """The inverse of :func:`to_saved`: every tensor a numpy array (a copy)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.numpy().copy()
+    if isinstance(obj, dict):
+        return {k: from_saved(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [from_saved(v) for v in obj]
+    return obj
+
+
+def rng_state(rng: np.random.Generator) -> str:
+    """A numpy generator's state as a JSON string (its 128-bit ints survive weights_only)."""
+    return json.dumps(rng.bit_generator.state)
+
+
+def rng_from_state(text: str) -> np.random.Generator:
+    """A generator in the state :func:`rng_state` saved."""
+    state = json.loads(text)
+    rng = np.random.Generator(getattr(np.random, state["bit_generator"])())
+    rng.bit_generator.state = state
+    return rng
+
+
+def has_checkpoint(run_dir: str | Path) -> bool:
+    """Whether a run folder holds a training checkpoint file (newest, previous or unrotated)."""
+    return any((Path(run_dir) / name).is_file() for name in CHECKPOINT_NAMES)
+
+
 def save_training(path_dir: str | Path, state: TrainState, cfg: TrainConfig, task: TaskConfig,
-                  seed: int, wall_s: float) -> None:
-    """Write ``replay.pt`` and then ``checkpoint.pt`` into the run folder (each atomically)."""
+                  seed: int, wall_s: float, resume: dict[str, Any] | None = None) -> None:
+    """Write a checkpoint pair, keeping the previous one: ``replay.new.pt`` then
+    ``checkpoint.new.pt`` (each atomically, both with one fresh ``token``), then the rotation
+    ``*.pt`` -> ``*.prev.pt``, ``*.new.pt`` -> ``*.pt``. A kill at any instant leaves one
+    complete pair (matched by token: :func:`read_training`). ``resume``: the run's streams,
+    schedule and environments (exact resume; plain data and tensors)."""
     run_dir = Path(path_dir)
-    save_atomic({"format": FORMAT, "version": VERSION, "kind": "train",
-                 "replay": state.buffer.state_dict()}, run_dir / "replay.pt")
+    token = uuid.uuid4().hex
+    save_atomic({"format": FORMAT, "version": VERSION, "kind": "train", "token": token,
+                 "replay": state.buffer.state_dict()}, run_dir / REPLAY_NAMES[0])
     n = state.agent.n
     save_atomic({
         **policy_payload(state.agent, cfg, task, state.leader, state.episode, state.env_steps,
                          seed),
-        "kind": "train", "agent": state.agent.state_dict(), "wall_s": float(wall_s),
-        "dao_period": state.dao_period, "best_score": state.best_score,
+        "kind": "train", "token": token, "agent": state.agent.state_dict(),
+        "wall_s": float(wall_s), "dao_period": state.dao_period, "best_score": state.best_score,
         "recent_returns": torch.tensor(np.array(list(state.recent_returns), dtype=np.float64)
                                        .reshape(-1, n)),
         "recent_steps": torch.tensor(list(state.recent_steps), dtype=torch.int64),
         "recent_success": torch.tensor(list(state.recent_success), dtype=torch.bool),
-    }, run_dir / "checkpoint.pt")
+        **({} if resume is None else {"resume": resume}),
+    }, run_dir / CHECKPOINT_NAMES[0])
+    for _, cur, prev in (CHECKPOINT_NAMES, REPLAY_NAMES):
+        if (run_dir / cur).is_file():
+            os.replace(run_dir / cur, run_dir / prev)
+    for new, cur, _ in (CHECKPOINT_NAMES, REPLAY_NAMES):
+        os.replace(run_dir / new, run_dir / cur)
 
 
 def read_training(path_dir: str | Path) -> dict[str, Any]:
-    """The checked ``checkpoint.pt`` of a run folder, with its ``replay.pt`` under
-    ``"replay"``; :func:`restore_training` puts it into a fresh :class:`TrainState`."""
+    """The newest complete checkpoint pair of a run folder: the checked checkpoint, with its
+    replay (the file of the same token; old files, without tokens: ``checkpoint.pt`` with
+    ``replay.pt``) under ``"replay"``, and under ``"notice"`` a one-line note when it is not
+    ``checkpoint.pt`` + ``replay.pt`` (a newest file missing, damaged or unmatched), else None.
+    :func:`restore_training` puts it into a fresh :class:`TrainState`."""
     run_dir = Path(path_dir)
-    data = load_checked(run_dir / "checkpoint.pt", kinds=("train",))
-    replay = load_checked(run_dir / "replay.pt", kinds=("train",))
-    return {**data, "replay": replay["replay"]}
+    found, problems = [], []
+    for name in CHECKPOINT_NAMES:
+        try:
+            found.append((name, load_checked(run_dir / name, kinds=("train",))))
+        except CheckpointError as exc:
+            if name == "checkpoint.pt" or (run_dir / name).is_file():
+                problems.append(f"{name}: {exc}")
+    found.sort(key=lambda nc: (-int(nc[1]["episode"]), -int(nc[1]["env_steps"])))
+    replays: dict[str, Any] = {}
+    for name, data in found:
+        replay_name = _matching_replay(run_dir, name, data.get("token"), replays)
+        if replay_name is None:
+            problems.append(f"{name} has no matching replay file")
+            continue
+        notice = None
+        if (name, replay_name) != ("checkpoint.pt", "replay.pt"):
+            notice = (f"resume: {run_dir}: {problems[0] if problems else 'unrotated save'}; "
+                      f"resuming from {name} + {replay_name} (episode {int(data['episode'])})")
+        return {**data, "replay": replays[replay_name]["replay"], "notice": notice}
+    raise CheckpointError(f"--resume {str(run_dir)!r}: no complete checkpoint pair to continue "
+                          f"from ({'; '.join(problems)[:300]})")
+
+
+def _matching_replay(run_dir: Path, name: str, token: str | None, cache: dict[str, Any]
+                     ) -> str | None:
+    """The replay file that belongs with checkpoint ``name`` (loaded into ``cache``)."""
+    names = REPLAY_NAMES if token is not None else (("replay.pt",) if name == "checkpoint.pt"
+                                                    else ())
+    for replay_name in names:
+        if replay_name not in cache:
+            try:
+                cache[replay_name] = load_checked(run_dir / replay_name, kinds=("train",))
+            except CheckpointError:
+                cache[replay_name] = {}
+        if cache[replay_name] and cache[replay_name].get("token") == token:
+            return replay_name
+    return None
 
 
 def restore_training(state: TrainState, data: dict[str, Any]) -> None:

@@ -137,10 +137,11 @@ class MATD3Learner(LearnerEntry):
         """Side by side in this process (``side_by_side``, and more than one run) when none has
         started or all stopped at one checkpoint; else each alone (a fresh start, or a resume
         from its own ``checkpoint.pt``)."""
+        from mamtp.training.checkpoint import has_checkpoint
         from mamtp.training.run import RunError
         from mamtp.training.side_by_side import train_side_by_side
 
-        started = [(r.run_dir / "checkpoint.pt").is_file() for r in runs]
+        started = [has_checkpoint(r.run_dir) for r in runs]
         if len(runs) < 2 or not side_by_side or any(started) != all(started):
             return [self._alone(task, settings, r, progress, tensorboard) for r in runs]
         dirs = [r.run_dir for r in runs]
@@ -158,8 +159,9 @@ class MATD3Learner(LearnerEntry):
     def _alone(self, task: Mapping[str, Any], settings: Mapping[str, Any], run: Run,
                progress: bool, tensorboard: bool) -> dict[str, Any]:
         from mamtp.training import run as trainer  # looked up at the call (tests stand in for train)
+        from mamtp.training.checkpoint import has_checkpoint
 
-        if (run.run_dir / "checkpoint.pt").is_file() and (run.run_dir / "config.toml").is_file():
+        if has_checkpoint(run.run_dir) and (run.run_dir / "config.toml").is_file():
             return trainer.train(None, resume=run.run_dir, progress=progress,
                                  tensorboard=tensorboard)
         fresh_folder(run.run_dir)

@@ -4,12 +4,16 @@ reached; each step is one function of a :class:`Run` (the run's state, no hidden
 
 Run folder: ``config.toml`` (resolved [task] and [train]), ``run.json`` (seed, wall time,
 counters, best and final evaluation), ``metrics.csv`` (one row per evaluation),
-``checkpoint.pt`` + ``replay.pt`` (the full state, for ``--resume``), ``policy.pt`` (actors +
+``checkpoint.pt`` + ``replay.pt`` (the full state, for ``--resume``; the pair before it as
+``checkpoint.prev.pt`` + ``replay.prev.pt``), ``policy.pt`` (actors +
 leader, for ``mamtp eval``), ``policy_best.pt`` (the best evaluation's),
 ``snapshots/policy_epNNNNNN.pt`` (every evaluated policy), ``returns.png`` and ``steps.png``.
 The checkpoint format is :mod:`mamtp.training.checkpoint`'s. SIGINT (Ctrl-C) or SIGTERM while
 training writes a checkpoint at the end of the current step and raises ``KeyboardInterrupt``:
-``--resume`` continues from there.
+``--resume`` continues from there. A resume is exact: the checkpoint holds every stream and
+the training environments' state (:func:`resume_state`), so a run killed at any moment and
+resumed ends bit for bit as the run never interrupted (older checkpoints, without that state,
+resume with their streams re-seeded from (seed, episode), as before: said once on stderr).
 """
 
 from __future__ import annotations
@@ -25,22 +29,28 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from mamtp.training.checkpoint import (
+    CheckpointError,
     TrainState,
     averaged_policy,
+    from_saved,
+    has_checkpoint,
     policy_payload,
     read_policy,
     read_training,
     restore_training,
+    rng_from_state,
+    rng_state,
     save_atomic,
     save_training,
     snapshots,
+    to_saved,
 )
 from mamtp.training.config import (
     Algo,
@@ -138,6 +148,10 @@ class Run:
     pick_due: bool = False  # DAO, dao_leader_pick = "evaluated": a leader pick is owed
     final_eval: dict[str, Any] | None = None  # the last evaluation's metrics row
     best_eval: dict[str, Any] | None = None  # the best-scoring one (policy_best.pt)
+    env: Any = None  # the training environments (shared by the seeds side by side)
+    env_rows: slice = field(default_factory=lambda: slice(None))  # this run's rows of env
+    obs: np.ndarray | None = None  # env's current observation (all rows)
+    saved_env: dict[str, Any] | None = None  # a resumed checkpoint's environments, until loaded
     bar: Any = None  # the tqdm progress bar, or None
     tensorboard: Any = None  # a torch.utils.tensorboard SummaryWriter (run_dir/tensorboard), or None
 
@@ -180,12 +194,12 @@ def train(
     with _stop_on_signals() as stop:
         run = open_run(config, out_dir, seed, episodes, resume, device, task_overrides)
         env = (env_fn or training_env_fn(run.cfg))(run.task, run.cfg.num_envs, env_seed(run))
-        obs = env.reset()
+        obs = start_envs([run], env, env.reset())
         open_outputs(run, progress, tensorboard)
         try:
             while run.state.episode < run.cfg.episodes:
                 stop.check()
-                obs = collect(run, env, obs)
+                obs = run.obs = collect(run, env, obs)
                 learn(run)
                 end_of_step(run, evaluate_fn)
         except KeyboardInterrupt:
@@ -197,6 +211,23 @@ def train(
         summary = finish(run, progress, evaluate_fn)
         stop.check()  # a signal in the last step: the run is complete, and interrupted
         return summary
+
+
+def start_envs(runs: list[Run], env: Any, obs: np.ndarray) -> np.ndarray:
+    """Run k's rows of the just-reset ``env`` (``obs``: its first observation) are
+    ``slice(k B, (k + 1) B)``; a resumed run's saved environments and observation replace its
+    rows. Returns the observation (all rows)."""
+    b = runs[0].cfg.num_envs
+    obs = np.array(obs)
+    for k, run in enumerate(runs):
+        run.env, run.env_rows = env, slice(k * b, (k + 1) * b)
+        if run.saved_env is not None:
+            env.load_state_dict(from_saved(run.saved_env["env"]), run.env_rows)
+            obs[run.env_rows] = run.saved_env["obs"].numpy()
+            run.saved_env = None
+    for run in runs:
+        run.obs = obs
+    return obs
 
 
 def env_seed(run: Run) -> int:
@@ -379,9 +410,28 @@ def evaluate(run: Run, evaluate_fn: Callable[..., dict]) -> dict[str, Any]:
 
 
 def save_checkpoint(run: Run) -> None:
-    """``checkpoint.pt`` + ``replay.pt``: everything ``--resume`` needs to go on from here."""
-    save_training(run.run_dir, run.state, run.cfg, run.task, run.seed, run.wall())
+    """``checkpoint.pt`` + ``replay.pt`` (the previous pair kept as ``*.prev.pt``): everything
+    ``--resume`` needs to go on from here exactly (:func:`resume_state`)."""
     run.next_ckpt = (run.state.episode // run.cfg.checkpoint_every + 1) * run.cfg.checkpoint_every
+    save_training(run.run_dir, run.state, run.cfg, run.task, run.seed, run.wall(),
+                  resume_state(run))
+
+
+def resume_state(run: Run) -> dict[str, Any]:
+    """What an exact resume needs beyond the learner, the replay and the counters: the
+    exploration and replay-sampling streams (torch's global one draws nothing in a run), the
+    gradient-step credit, DAO's owed pick, the schedule, and this run's training environments
+    with their current observation (when the environments can save their state)."""
+    out: dict[str, Any] = {
+        "rng": rng_state(run.rng), "sample_gen": run.sample_gen.get_state(),
+        "credit": float(run.credit),
+        "pick_due": bool(run.pick_due), "next_eval": int(run.next_eval),
+        "next_ckpt": int(run.next_ckpt),
+    }
+    if run.obs is not None and hasattr(run.env, "state_dict"):
+        out["env"] = to_saved(run.env.state_dict(run.env_rows))
+        out["obs"] = torch.from_numpy(np.array(run.obs[run.env_rows]))
+    return out
 
 
 def open_outputs(run: Run, progress: bool, tensorboard: bool) -> None:
@@ -525,12 +575,13 @@ def pick_final_leader(task: TaskConfig, cfg: TrainConfig, path: Path,
 # ---- opening a run: folder, config, state ----
 def open_run(config: Config | None, out_dir: str | Path | None, seed: int,
              episodes: int | None, resume: str | Path | None, device: str | None,
-             task_overrides: Mapping[str, Any] | None) -> Run:
+             task_overrides: Mapping[str, Any] | None,
+             checkpoint: dict[str, Any] | None = None) -> Run:
     """Check the arguments and the folder (nothing is written before every check passed),
-    then set up a new run or restore ``resume``'s last checkpoint."""
+    then set up a new run or restore ``resume``'s last checkpoint (``checkpoint``: that
+    checkpoint, :func:`read_checkpoint`'s, when read already)."""
     if episodes is not None and (not isinstance(episodes, int) or episodes < 1):
         raise RunError(f"episodes={episodes!r} is not allowed: must be a positive integer")
-    checkpoint = None
     if resume is not None:
         run_dir = _resume_dir(resume)
         task, cfg = read_run_config(run_dir / "config.toml")
@@ -553,7 +604,7 @@ def open_run(config: Config | None, out_dir: str | Path | None, seed: int,
     except OutputError as exc:
         raise RunError(str(exc)) from None
     if resume is not None:
-        checkpoint = read_training(run_dir)
+        checkpoint = checkpoint if checkpoint is not None else read_checkpoint(run_dir)
         seed = int(checkpoint["seed"])
     torch.set_num_threads(cfg.threads)
     n = task.n_pursuers
@@ -564,26 +615,71 @@ def open_run(config: Config | None, out_dir: str | Path | None, seed: int,
         buffer=ReplayBuffer(cfg.replay_size, n, task.obs_dim, device=cfg.device),
         recent_returns=deque(maxlen=max(cfg.dao_epsilon, cfg.eval_every)),
         recent_steps=deque(maxlen=cfg.eval_every), recent_success=deque(maxlen=cfg.eval_every))
-    best_eval = None
+    best_eval = final_eval = None
     if checkpoint is not None:
         restore_training(state, checkpoint)
-        if cfg.episodes <= state.episode:
+        if cfg.episodes < state.episode or (
+                cfg.episodes == state.episode and (run_dir / "run.json").is_file()):
             raise RunError(f"the run in {str(run_dir)!r} is already at episode {state.episode}; "
                            f"pass --episodes larger than that to continue it")
-        best_eval = _trim_metrics(run_dir / "metrics.csv", n, state.episode, task.max_steps)
+        best_eval, final_eval = _trim_metrics(run_dir / "metrics.csv", n, state.episode,
+                                              task.max_steps)
+        for line in (checkpoint.get("notice"), _old_rule_notice(run_dir, checkpoint)):
+            if line:
+                print(line, file=sys.stderr)
     else:
         _write_metrics(run_dir / "metrics.csv", n, [])
     write_text_atomic(run_dir / "config.toml", config_to_toml(task, cfg))
+    run = _new_run(run_dir, task, cfg, seed, state)
+    run.best_eval, run.final_eval = best_eval, final_eval
+    if checkpoint is not None and "resume" in checkpoint:
+        restore_streams(run, checkpoint["resume"])
+    return run
+
+
+def read_checkpoint(run_dir: Path) -> dict[str, Any]:
+    """:func:`read_training` of a run folder, its one-line error a :class:`RunError`."""
+    try:
+        return read_training(run_dir)
+    except CheckpointError as exc:
+        raise RunError(str(exc)) from None
+
+
+def _new_run(run_dir: Path, task: TaskConfig, cfg: TrainConfig, seed: int, state: TrainState
+             ) -> Run:
+    """A run whose streams and schedule are drawn from (seed, episode): a new run's, and an
+    old checkpoint's (one without :func:`resume_state`: fresh, reproducible episodes)."""
     episode = state.episode
-    # streams re-seeded from (seed, episode): a resumed run draws fresh, reproducible episodes
     return Run(
         run_dir, task, cfg, seed, state,
         rng=np.random.default_rng(_seed_int(seed, 2, episode)),
         sample_gen=torch.Generator().manual_seed(_seed_int(seed, 3, episode)),
         next_eval=(episode // cfg.eval_every + 1) * cfg.eval_every,
         next_ckpt=(episode // cfg.checkpoint_every + 1) * cfg.checkpoint_every,
-        t_start=time.perf_counter(),
-        best_eval=best_eval)
+        t_start=time.perf_counter())
+
+
+def restore_streams(run: Run, saved: dict[str, Any]) -> None:
+    """Put a checkpoint's :func:`resume_state` into a just-opened run (its environments wait
+    in ``saved_env`` for :func:`start_envs`)."""
+    run.rng = rng_from_state(saved["rng"])
+    run.sample_gen = torch.Generator()
+    run.sample_gen.set_state(saved["sample_gen"])
+    run.credit, run.pick_due = float(saved["credit"]), bool(saved["pick_due"])
+    run.next_eval, run.next_ckpt = int(saved["next_eval"]), int(saved["next_ckpt"])
+    if "env" in saved:
+        run.saved_env = {"env": saved["env"], "obs": saved["obs"]}
+
+
+def _old_rule_notice(run_dir: Path, checkpoint: dict[str, Any]) -> str | None:
+    """The one line saying an old checkpoint resumes with re-seeded streams, or None."""
+    saved = checkpoint.get("resume")
+    if saved is not None and "env" in saved:
+        return None
+    what = "its environments" if saved is not None else "its environments and random streams"
+    return (f"resume: {run_dir}: the checkpoint (episode {int(checkpoint['episode'])}) predates "
+            f"exact resume; {what} are re-seeded from (seed, episode), so the run continues "
+            "reproducibly but not as the run never interrupted")
 
 
 def resolve_config(config: Config | None, task_overrides: Mapping[str, Any] | None = None
@@ -642,29 +738,31 @@ def _resume_dir(resume: str | Path) -> Path:
         raise RunError(f"--resume {str(run_dir)!r}: no run there (no such folder)")
     if not (run_dir / "config.toml").is_file():
         raise RunError(f"--resume {str(run_dir)!r}: no run there (config.toml is missing)")
-    for name in ("checkpoint.pt", "replay.pt"):
-        if not (run_dir / name).is_file():
-            raise RunError(f"--resume {str(run_dir)!r}: {name} is missing (config.toml is "
-                           "there): the run has no checkpoint to continue from")
+    if not has_checkpoint(run_dir):
+        raise RunError(f"--resume {str(run_dir)!r}: checkpoint.pt is missing (config.toml is "
+                       "there): the run has no checkpoint to continue from")
     return run_dir
 
 
-def _trim_metrics(path: Path, n: int, episode: int, max_steps: int) -> dict[str, Any] | None:
+def _trim_metrics(path: Path, n: int, episode: int, max_steps: int
+                  ) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
     """Drop the rows of ``metrics.csv`` written after the checkpoint at ``episode`` (they are
-    re-made); returns the best-scoring row kept (as ``evaluate`` picks it), or None."""
+    re-made); returns the best-scoring row kept (as ``evaluate`` picks it) and the last one
+    (None for none)."""
     rows: list[dict[str, str]] = []
     if path.is_file():
         with open(path, newline="") as fh:
             rows = [r for r in csv.DictReader(fh) if int(float(r["episode"])) <= episode]
     _write_metrics(path, n, rows)
-    best, best_score = None, -math.inf
+    best, best_score, last = None, -math.inf, None
     for r in rows:
         steps = float(r["mean_steps_success"]) if r["mean_steps_success"] else None
         res = {"success_rate": float(r["success_rate"]), "mean_steps_success": steps}
+        last = {**r, **res, "episode": int(float(r["episode"]))}
         score = evaluation_score(res, max_steps)
         if score > best_score:
-            best, best_score = {**r, **res, "episode": int(float(r["episode"]))}, score
-    return best
+            best, best_score = last, score
+    return best, last
 
 
 def _write_metrics(path: Path, n: int, rows: list[dict[str, str]]) -> None:

@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from mamtp.training.checkpoint import checkpoint_info
 from mamtp.training.config import read_run_config
 from mamtp.training.matd3 import StackedMATD3, set_lr_factor
 from mamtp.training.run import (
@@ -40,8 +39,10 @@ from mamtp.training.run import (
     finish,
     open_outputs,
     open_run,
+    read_checkpoint,
     record_step,
     save_checkpoint,
+    start_envs,
     training_env_fn,
     updates_due,
     warming_up,
@@ -77,16 +78,21 @@ def train_side_by_side(
         k_runs, b = len(runs), runs[0].cfg.num_envs
         gens = [g for run in runs for g in env_generators(env_seed(run), b)]
         env = training_env_fn(runs[0].cfg)(runs[0].task, k_runs * b, gens)  # type: ignore[arg-type]
-        obs = env.reset()
+        obs = start_envs(runs, env, env.reset())
         stacks = _Stacks(runs)
-        active = list(range(k_runs))
+        active = [k for k in range(k_runs) if runs[k].state.episode < runs[k].cfg.episodes]
         summaries: list[dict[str, Any]] = [{} for _ in runs]
-        for run in runs:
+        for k, run in enumerate(runs):
             open_outputs(run, progress, tensorboard)
+            if k not in active:  # killed after its last checkpoint, before its run.json
+                close_outputs(run)
+                summaries[k] = finish(run, progress, evaluate_fn)
         try:
             while active:
                 stop.check()
                 obs = _collect(runs, active, stacks, env, obs)
+                for run in runs:
+                    run.obs = obs
                 _learn(runs, active, stacks)
                 for k in list(active):
                     if writes_due(runs[k]):
@@ -127,7 +133,8 @@ def _open_runs(config: Config | None, out_dirs: Sequence[str | Path], seeds: Seq
                 for d, s in zip(dirs, seeds, strict=True)]
     for d in dirs:
         _resume_dir(d)
-    at = [int(checkpoint_info(d / "checkpoint.pt")["episode"]) for d in dirs]
+    checkpoints = [read_checkpoint(d) for d in dirs]
+    at = [int(c["episode"]) for c in checkpoints]
     if len(set(at)) > 1:
         raise RunError(f"side-by-side resume needs checkpoints at one episode; the folders hold "
                        f"episodes {at}: resume each alone (train(None, resume=dir))")
@@ -136,7 +143,8 @@ def _open_runs(config: Config | None, out_dirs: Sequence[str | Path], seeds: Seq
            for t, c in saved):
         raise RunError("side-by-side resume needs runs of one config; the folders' config.toml "
                        "differ: resume each alone (train(None, resume=dir))")
-    return [open_run(config, None, 0, episodes, d, None, None) for d in dirs]
+    return [open_run(config, None, 0, episodes, d, None, None, checkpoint=c)
+            for d, c in zip(dirs, checkpoints, strict=True)]
 
 
 class _Stacks:
