@@ -26,7 +26,8 @@ from mamtp_mj.files import write_bytes_atomic, write_text_atomic
 from mamtp_mj.task import TaskConfig, task_from_dict
 
 # small files of a run that travel back to the driver with the row (a cluster's workers may
-# write on another machine's disk); checkpoint.pt and replay.pt stay where they were written
+# write on another machine's disk); the checkpoint pairs (checkpoint.pt + replay.pt, the previous
+# pair *.prev.pt) stay where they were written
 RETURNED_FILES = tuple(dict.fromkeys(f for entry in LEARNERS.values() for f in entry.run_files))
 ROW_KEYS = {"final": "eval", "best": "eval_best"}  # a policy's role -> the row key of its reports
 

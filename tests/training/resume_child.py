@@ -9,6 +9,8 @@ from which on it kills), where kill is one of
 
 * ``after_step``: right after a step's evaluation and checkpoint (between checkpoints);
 * ``before_step``: at a step's end, before its evaluation and checkpoint;
+* ``sigterm``: a SIGTERM (not a kill) right after a step: the run checkpoints mid-schedule
+  and stops with ``KeyboardInterrupt``;
 * ``in_evaluation``: inside an evaluation, once its metrics row, snapshot and best policy are
   written, before the step's checkpoint;
 * ``in_pair``: while writing a checkpoint pair, its replay written, its checkpoint not;
@@ -38,8 +40,8 @@ def _arm(kill: str, at: int) -> None:
     def due(r: Any) -> bool:
         return r.state.episode >= at
 
-    if kill in ("after_step", "before_step"):
-        inner = run.end_of_step
+    if kill in ("after_step", "before_step", "sigterm"):
+        inner, sent = run.end_of_step, []
 
         def end_of_step(r: Any, evaluate_fn: Any) -> bool:
             if kill == "before_step" and due(r):
@@ -47,6 +49,9 @@ def _arm(kill: str, at: int) -> None:
             done = inner(r, evaluate_fn)
             if kill == "after_step" and due(r):
                 _die()
+            if kill == "sigterm" and due(r) and not sent:
+                sent.append(r.state.episode)
+                os.kill(os.getpid(), signal.SIGTERM)
             return done
 
         run.end_of_step = side_by_side.end_of_step = end_of_step
@@ -101,4 +106,7 @@ def main(spec_path: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    try:
+        main(sys.argv[1])
+    except KeyboardInterrupt:
+        sys.exit(130)

@@ -66,7 +66,8 @@ def _kill_child(tmp_path: Path, algo: str, dirs: list[Path], kill: str, at: int,
                                 "seeds": list(seeds), "resume": resume, "kill": kill, "at": at}))
     proc = subprocess.run([sys.executable, str(CHILD), str(spec)], capture_output=True, text=True,
                           timeout=120, env={**os.environ, "PYTHONHASHSEED": "0"})
-    assert proc.returncode == -9, proc.stderr[-2000:]  # it died of its SIGKILL
+    # it died of its SIGKILL (a SIGTERM: it checkpointed and stopped)
+    assert proc.returncode == (130 if kill == "sigterm" else -9), proc.stderr[-2000:]
 
 
 def _rows(run: Path) -> list[dict[str, str]]:
@@ -127,6 +128,7 @@ def _one_line(err: str, *words: str) -> None:
     ("dao", "before_step", 24),  # the last step: its evaluation and checkpoint not made
     ("matd3", "in_pair", 16),  # replay.new.pt written, checkpoint.new.pt not
     ("dao", "in_rotation", 16),  # checkpoint.pt new, its replay still replay.new.pt
+    ("dao", "sigterm", 10),  # a checkpoint mid-schedule, at the SIGTERM
 ])
 def test_killed_and_resumed_ends_as_never_interrupted(tmp_path: Path, reference: Any, algo: str,
                                                       kill: str, at: int,
@@ -134,6 +136,8 @@ def test_killed_and_resumed_ends_as_never_interrupted(tmp_path: Path, reference:
     run = tmp_path / "run"
     _kill_child(tmp_path, algo, [run], kill, at)
     assert not (run / "run.json").exists()
+    if kill == "sigterm":  # checkpointed where it stopped, not at the schedule's last one
+        assert read_training(run)["episode"] >= at
     train(None, resume=run, progress=False)
     _assert_same_end(reference(algo, SEEDS[0]), run)
     err = capsys.readouterr().err
@@ -184,7 +188,7 @@ def _swap_in_previous_replay(run: Path) -> None:
 @pytest.mark.parametrize(("damage", "words"), [
     (lambda run: _truncate(run / "checkpoint.pt"), ("truncated or damaged", "checkpoint.prev.pt")),
     (lambda run: (run / "checkpoint.pt").unlink(), ("does not exist", "checkpoint.prev.pt")),
-    (_swap_in_previous_replay, ("no matching replay", "checkpoint.prev.pt + replay.prev.pt")),
+    (_swap_in_previous_replay, ("no matching replay", "checkpoint.prev.pt + replay.pt", "episode 8")),
     (lambda run: _truncate(run / "replay.pt"), ("no matching replay", "checkpoint.prev.pt")),
 ])
 def test_a_damaged_newest_pair_resumes_from_the_previous(tmp_path: Path, reference: Any,
@@ -245,6 +249,7 @@ def test_an_old_checkpoint_resumes_with_the_old_rule_said_once(
     ("matd3", "before_step", 3),  # before the first checkpoint: the unit starts afresh
     ("dao", "after_step", 10),
     ("matd3", "in_evaluation", 16),
+    ("dao", "sigterm", 12),  # every seed checkpointed at the SIGTERM
 ])
 def test_side_by_side_killed_and_resumed_as_a_sweep_unit(tmp_path: Path, reference: Any,
                                                          algo: str, kill: str, at: int) -> None:
