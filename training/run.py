@@ -618,10 +618,7 @@ def open_run(config: Config | None, out_dir: str | Path | None, seed: int,
     best_eval = final_eval = None
     if checkpoint is not None:
         restore_training(state, checkpoint)
-        if cfg.episodes < state.episode or (
-                cfg.episodes == state.episode and (run_dir / "run.json").is_file()):
-            raise RunError(f"the run in {str(run_dir)!r} is already at episode {state.episode}; "
-                           f"pass --episodes larger than that to continue it")
+        _check_continuable(run_dir, cfg.episodes, state.episode)
         best_eval, final_eval = _trim_metrics(run_dir / "metrics.csv", n, state.episode,
                                               task.max_steps)
         for line in (checkpoint.get("notice"), _old_rule_notice(run_dir, checkpoint)):
@@ -635,6 +632,18 @@ def open_run(config: Config | None, out_dir: str | Path | None, seed: int,
     if checkpoint is not None and "resume" in checkpoint:
         restore_streams(run, checkpoint["resume"])
     return run
+
+
+def _check_continuable(run_dir: Path, total: int, episode: int) -> None:
+    """A run at ``episode`` continues to ``total`` episodes; at its total only when killed after
+    its last checkpoint, before its ``run.json`` of that episode (it then only finishes)."""
+    try:
+        finished = json.loads((run_dir / "run.json").read_text()).get("episodes") == episode
+    except (OSError, ValueError, AttributeError):  # none, or a damaged one: not finished
+        finished = False
+    if total < episode or (total == episode and finished):
+        raise RunError(f"the run in {str(run_dir)!r} is already at episode {episode}; "
+                       f"pass --episodes larger than that to continue it")
 
 
 def read_checkpoint(run_dir: Path) -> dict[str, Any]:
