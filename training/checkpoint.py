@@ -299,7 +299,8 @@ def read_training(path_dir: str | Path) -> dict[str, Any]:
     """The newest complete checkpoint pair of a run folder: the checked checkpoint, with its
     replay (the file of the same token; old files, without tokens: ``checkpoint.pt`` with
     ``replay.pt``) under ``"replay"``, and under ``"notice"`` a one-line note when it is not
-    ``checkpoint.pt`` + ``replay.pt`` (a newest file missing, damaged or unmatched), else None.
+    ``checkpoint.pt`` + ``replay.pt`` (a newest file missing, damaged or unmatched), else None,
+    and under ``"pair"`` the pair's two file names (:func:`adopt_pair`).
     :func:`restore_training` puts it into a fresh :class:`TrainState`."""
     run_dir = Path(path_dir)
     found, problems = [], []
@@ -320,9 +321,20 @@ def read_training(path_dir: str | Path) -> dict[str, Any]:
         if (name, replay_name) != ("checkpoint.pt", "replay.pt"):
             notice = (f"resume: {run_dir}: {problems[0] if problems else 'unrotated save'}; "
                       f"resuming from {name} + {replay_name} (episode {int(data['episode'])})")
-        return {**data, "replay": replays[replay_name]["replay"], "notice": notice}
+        return {**data, "replay": replays[replay_name]["replay"], "notice": notice,
+                "pair": [name, replay_name]}
     raise CheckpointError(f"--resume {str(run_dir)!r}: no complete checkpoint pair to continue "
                           f"from ({'; '.join(problems)[:300]})")
+
+
+def adopt_pair(run_dir: str | Path, pair: Sequence[str]) -> None:
+    """Give the pair a resume continues from (``read_training``'s ``"pair"``) the names
+    ``checkpoint.pt`` + ``replay.pt`` (the replay first: the two stay matched by token), so
+    that the next saves keep two complete pairs again."""
+    run_dir = Path(run_dir)
+    for name, canonical in list(zip(pair, ("checkpoint.pt", "replay.pt"), strict=True))[::-1]:
+        if name != canonical:
+            os.replace(run_dir / name, run_dir / canonical)
 
 
 def _matching_replay(run_dir: Path, name: str, token: str | None, cache: dict[str, Any]

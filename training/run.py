@@ -38,6 +38,7 @@ import torch
 from mamtp.training.checkpoint import (
     CheckpointError,
     TrainState,
+    adopt_pair,
     averaged_policy,
     from_saved,
     has_checkpoint,
@@ -624,6 +625,8 @@ def open_run(config: Config | None, out_dir: str | Path | None, seed: int,
         for line in (checkpoint.get("notice"), _old_rule_notice(run_dir, checkpoint)):
             if line:
                 print(line, file=sys.stderr)
+        if "pair" in checkpoint:
+            adopt_pair(run_dir, checkpoint["pair"])
     else:
         _write_metrics(run_dir / "metrics.csv", n, [])
     write_text_atomic(run_dir / "config.toml", config_to_toml(task, cfg))

@@ -143,6 +143,7 @@ def test_killed_and_resumed_ends_as_never_interrupted(tmp_path: Path, reference:
     err = capsys.readouterr().err
     if kill == "in_rotation":  # the newest pair under its unrotated names: said in one line
         _one_line(err, "checkpoint.pt + replay.new.pt")
+        _assert_two_pairs(run)
     else:
         assert "resume:" not in err
 
@@ -201,6 +202,16 @@ def test_a_damaged_newest_pair_resumes_from_the_previous(tmp_path: Path, referen
     train(None, resume=run, progress=False)
     _one_line(capsys.readouterr().err, *words)
     _assert_same_end(reference("matd3", SEEDS[0]), run)
+    _assert_two_pairs(run)
+
+
+def _assert_two_pairs(run: Path) -> None:
+    """The folder holds two complete pairs again, the newest under the usual names."""
+    tokens = {name: torch.load(run / name, weights_only=True)["token"]
+              for name in (*CHECKPOINT_NAMES[1:], *REPLAY_NAMES[1:])}
+    assert tokens["checkpoint.pt"] == tokens["replay.pt"]
+    assert tokens["checkpoint.prev.pt"] == tokens["replay.prev.pt"] != tokens["checkpoint.pt"]
+    assert not any((run / name).exists() for name in ("checkpoint.new.pt", "replay.new.pt"))
 
 
 def test_no_complete_pair_is_refused_in_one_line(tmp_path: Path) -> None:
