@@ -214,6 +214,7 @@ def _assert_two_pairs(run: Path) -> None:
     assert not any((run / name).exists() for name in ("checkpoint.new.pt", "replay.new.pt"))
 
 
+@pytest.mark.slow
 def test_no_complete_pair_is_refused_in_one_line(tmp_path: Path) -> None:
     run = tmp_path / "run"
     _kill_child(tmp_path, "matd3", [run], "after_step", 10)  # one checkpoint, at 8
