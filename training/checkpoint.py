@@ -1,7 +1,9 @@
 """Checkpoint files, written and read here only: their format, atomic saving, checked loading.
 
-Two kinds share one format tag: ``"train"`` (``checkpoint.pt``: every network, optimizer and
-counter of a run, for ``--resume``, with the replay buffer beside it in ``replay.pt``) and
+Two kinds share one format tag: ``"train"`` (``checkpoint.pt``: every network, optimizer,
+counter, random stream and training environment of a run, for an exact ``--resume``, with the
+replay buffer beside it in ``replay.pt``; the two carry one token, and the previous pair is
+kept as ``checkpoint.prev.pt`` + ``replay.prev.pt``: :func:`save_training`) and
 ``"policy"`` (``policy.pt``, ``policy_best.pt``, ``snapshots/``: the actors and the leading actor
 only, a few KB, for evaluation). Every file holds plain dicts, lists, numbers and tensors and
 loads with ``torch.load(weights_only=True)``; a training checkpoint is a policy file plus the
