@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from mamtp.cli_args import positive_int
-from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Profile, baseline_cost_s, unit_cost_s
+from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Profile
+from mamtp.sweep.cost import baseline_cost_s, duration, estimate_text, unit_cost_s  # noqa: F401
 from mamtp.sweep.spec import Sweep, parse_seeds
 from mamtp.training.learners import missing_for
 from mamtp_mj.files import check_output_dir, write_text_atomic
@@ -125,25 +126,10 @@ def estimate(todo: Sequence[tuple[Sweep, Any]]) -> float:
 
 def _announce(figures: Sequence[Figure], profile: Profile, sweeps: dict[str, Sweep],
               todo: Sequence[tuple[Sweep, Any]], out: Path, workers: int, address: str | None) -> None:
-    cost = estimate(todo)
     total = sum(len(s.units()) for s in sweeps.values())
-    wall = cost / workers
-    where = ("on the cluster" if address else
-             f"{'about ' if wall >= 60 else ''}{duration(wall)} on {workers} workers")
     print(f"experiment {', '.join(f.name for f in figures)}, profile {profile.name} "
-          f"({profile.summary}): {len(todo)} of {total} units to run; estimated "
-          f"{duration(cost, 'core-')}, {where}; results in {out}", file=sys.stderr)
-
-
-def duration(seconds: float, kind: str = "") -> str:
-    """A rough duration for a person: ``under 1 minute``, ``N minutes`` or ``H.H hours``
-    (``kind``: a prefix of the unit, e.g. ``core-``)."""
-    if seconds < 60:
-        return f"under 1 {kind}minute"
-    if seconds < 3600:
-        minutes = round(seconds / 60)
-        return f"{minutes} {kind}minute{'' if minutes == 1 else 's'}"
-    return f"{seconds / 3600:.1f} {kind}hours"
+          f"({profile.summary}): {len(todo)} of {total} units to run; "
+          f"{estimate_text(estimate(todo), workers, address)}; results in {out}", file=sys.stderr)
 
 
 def run_experiment(figures: Sequence[Figure], profile: Profile, out: str | Path,
