@@ -281,14 +281,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from mamtp.sweep.driver import describe, run_sweep
+    import ray
+
+    from mamtp.sweep.driver import announce, plan, run_sweep, start_ray
     from mamtp.sweep.spec import load_sweep, parse_seeds
 
     seeds = None if args.seeds is None else parse_seeds(args.seeds)
     sweep = load_sweep(args.file, seeds=seeds, overrides=args.overrides)
     out = args.out or str(Path("runs") / "sweeps" / sweep.settings.name)
-    print(describe(sweep) + f"; results in {out}", file=sys.stderr)
-    rows = run_sweep(sweep, out, workers=args.workers, address=args.address)
+    _, _, _, todo = plan(sweep, out)  # every refusal before the banner, nothing written
+    workers = args.workers or os.cpu_count() or 1
+    started = start_ray(workers, args.address) if todo else False  # refused: before the banner
+    try:
+        print(announce(sweep, todo, workers, args.address) + f"; results in {out}", file=sys.stderr)
+        rows = run_sweep(sweep, out, workers=workers, address=args.address)
+    finally:
+        if started:
+            ray.shutdown()
     failed = [r for r in rows if r["status"] != "done"]
     print(f"sweep {sweep.settings.name}: {len(rows) - len(failed)} units done, {len(failed)} "
           f"failed; {Path(out) / 'summary.md'}")

@@ -458,6 +458,9 @@ def load_sweep(path: str | Path, seeds: Sequence[int] | None = None,
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"sweep file {str(path)!r} is not valid TOML: {exc}") from None
+    if not isinstance(raw.get("sweep"), dict):
+        raise SweepError(f"sweep file {str(path)!r} has no [sweep] table (a training config? "
+                         "run it with mamtp train; a sweep file names itself in [sweep])")
     return build_sweep(raw, seeds, overrides)
 
 
