@@ -233,17 +233,19 @@ def stop_units(pending: dict[Any, list[Unit]],
     the tasks that finished meanwhile with their rows."""
     import ray
 
-    for ref in pending:
-        ray.cancel(ref, force=False)
-    state = _snapshot(monitor) or {}
-    running = [u for g in pending.values() for u in g if state.get((u.cell, u.seed), {}).get("started")]
-    deadline = time.monotonic() + write_bound_s(running, state)
-    remaining, note = list(pending), ""
+    remaining, running, state, note = list(pending), [], {}, ""
     try:
+        for ref in pending:
+            ray.cancel(ref, force=False)
+        state = _snapshot(monitor) or {}
+        running = [u for g in pending.values() for u in g
+                   if state.get((u.cell, u.seed), {}).get("started")]
+        bound = write_bound_s(running, state)
+        deadline = time.monotonic() + bound
         while remaining and time.monotonic() < deadline:
             _, remaining = ray.wait(remaining, num_returns=len(remaining), timeout=0.5)
         if remaining:
-            note = f"gave up waiting after {write_bound_s(running, state):.0f} s; "
+            note = f"gave up waiting after {bound:.0f} s; "
     except KeyboardInterrupt:  # a second signal: stop at once
         note = "stopped at once by a second signal; "
     for ref in remaining:
@@ -253,7 +255,8 @@ def stop_units(pending: dict[Any, list[Unit]],
     state = _snapshot(monitor) or state
     keys = {(u.cell, u.seed) for u in running}
     keys |= {k for k, v in state.items() if v.get("stopped") is not None}
-    saved = sum(state.get(k, {}).get("stopped") is True for k in keys)
+    returned = {(u.cell, u.seed) for g, _ in finished for u in g}  # finished meanwhile: kept
+    saved = sum(state.get(k, {}).get("stopped") is True or k in returned for k in keys)
     print(f"sweep: interrupted; {note}{len(keys)} running unit(s), {saved} checkpointed, "
           "resumable with the same command", file=sys.stderr)
     return finished

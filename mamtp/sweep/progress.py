@@ -135,7 +135,7 @@ class SweepBar:
         self.bar = tqdm(total=round(sum(self.total_s.values()), 1), initial=self.work_done(),
                         desc=f"sweep {self.sweep.settings.name}", disable=not self.enabled,
                         smoothing=0.0, bar_format="{desc}: {percentage:3.0f}%|{bar}| "
-                        "{postfix} [{elapsed}<{remaining}]")
+                        "[{elapsed}<{remaining}{postfix}]")
         self.bar.set_postfix_str(self.words(), refresh=False)
 
     def trained(self, key: Key) -> int:

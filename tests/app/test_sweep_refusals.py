@@ -8,6 +8,7 @@ import json
 import socket
 import time
 import tomllib
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -55,8 +56,9 @@ def test_a_file_without_a_sweep_table_is_refused_and_nothing_is_created(tmp_path
 
 
 def test_an_unwritable_out_is_one_line_without_the_banner(tmp_path, capsys):
-    err = refused(capsys, ["sweep", str(write_sweep(tmp_path)), "--out", "/proc/x"])
-    assert err.startswith("mamtp sweep: error: --out '/proc/x' cannot be written")
+    unwritable = str(Path("/proc") / "x")  # the kernel's process table takes no folder
+    err = refused(capsys, ["sweep", str(write_sweep(tmp_path)), "--out", unwritable])
+    assert err.startswith(f"mamtp sweep: error: --out {unwritable!r} cannot be written")
 
 
 def test_an_out_that_is_a_file_is_refused(tmp_path, capsys):

@@ -151,7 +151,8 @@ def test_the_bar_counts_episodes_before_the_first_unit_finishes(tmp_path):
                                              str(write_sweep(tmp_path, text)), str(tmp_path / "out")]),
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-800:]
-    shown = re.findall(r"(\d+)%\|[^|]*\| (\d)/4 episodes, (\d)/1 units", proc.stderr)
+    shown = re.findall(r"(\d+)%\|[^|]*\| \[[^,\]]*, (\d)/4 episodes, (\d)/1 units",
+                       proc.stderr)
     during = [(int(p), int(e)) for p, e, u in shown if u == "0"]
     assert any(e >= 1 for _, e in during), proc.stderr[-800:]  # it moved inside the unit
     assert [p for p, _ in during] == sorted(p for p, _ in during)  # and never went back
