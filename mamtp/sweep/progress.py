@@ -97,6 +97,7 @@ class Reporting:
             return self.task_fn(units)
         except KeyboardInterrupt:
             done.set()
+            poller.join()  # its last report before this one
             ray.get([self.monitor.report.remote((u.cell, u.seed), stopped=left_checkpoint(u, since),
                                                 **unit_state(u)) for u in units])
             raise

@@ -194,3 +194,46 @@ def test_the_stop_bound_grows_with_what_the_units_write(tmp_path):
     assert write_bound_s(units[:1], measured) == pytest.approx(STOP_BASE_S + 500 * STOP_S_PER_MB)
     assert write_bound_s(units, measured) > write_bound_s(units[:1], measured)
     assert write_bound_s([], {}) == STOP_BASE_S
+
+
+# ---- a unit's reports to the driver's monitor (no Ray: a recording monitor) ----
+class _Recorder:
+    """Stands in for the monitor actor's handle: ``report.remote`` records each call."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[tuple[str, int], dict]] = []
+        self.report = self
+
+    def remote(self, key, **fields):
+        self.calls.append((key, fields))
+        return fields
+
+
+@pytest.mark.parametrize("writes_checkpoint", [True, False])
+def test_a_unit_reports_its_start_its_episodes_and_whether_its_stop_left_a_checkpoint(
+        tmp_path, monkeypatch, writes_checkpoint):
+    import ray
+
+    from mamtp.sweep.progress import Reporting
+
+    monkeypatch.setattr(ray, "get", lambda refs, **_: refs)
+    (unit,) = units_of(load_sweep(write_sweep(tmp_path)), tmp_path / "out")[:1]
+
+    def trains_then_is_stopped(units):
+        units[0].run_dir.mkdir(parents=True)
+        (units[0].run_dir / "metrics.csv").write_text("episode,env_steps\n2,48\n")
+        time.sleep(0.5)  # the poller reads it meanwhile
+        if writes_checkpoint:  # what the trainer does on a stop, before it re-raises
+            for name in ("replay.pt", "checkpoint.pt"):
+                (units[0].run_dir / name).write_bytes(b"x" * 1000)
+        raise KeyboardInterrupt
+
+    monitor = _Recorder()
+    with pytest.raises(KeyboardInterrupt):
+        Reporting(trains_then_is_stopped, monitor, poll_s=0.05)([unit])
+    key = (unit.cell, unit.seed)
+    assert all(k == key for k, _ in monitor.calls)
+    assert monitor.calls[0][1] == {"started": True, "episode": 0, "trained": False, "bytes": 0}
+    assert any(f.get("episode") == 2 for _, f in monitor.calls[1:-1])
+    assert monitor.calls[-1][1] == {"stopped": writes_checkpoint, "episode": 2, "trained": False,
+                                    "bytes": 2000 if writes_checkpoint else 0}
