@@ -9,9 +9,13 @@ never joins a stray cluster. A cluster's GCS port is probed with a plain TCP con
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
+import sys
+import tempfile
+from collections.abc import Iterator
 
 from mamtp.sweep.spec import SweepError
 
@@ -51,12 +55,36 @@ def join(address: str) -> None:
     if address != "auto":
         probe(address)
     try:
-        ray.init(address=address, runtime_env={"env_vars": WORKER_ENV},
-                 logging_level=logging.WARNING, log_to_driver=False)
+        with _held_stderr():  # Ray's own log lines of a refused join: not shown
+            ray.init(address=address, runtime_env={"env_vars": WORKER_ENV},
+                     logging_level=logging.WARNING, log_to_driver=False)
     except AuthenticationError as exc:
         raise SweepError(f"cannot join Ray at {address}: {TOKEN_HELP}: {_line(exc)}") from None
     except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
         raise SweepError(f"cannot join Ray at {address}: {_line(exc)}") from None
+
+
+@contextlib.contextmanager
+def _held_stderr() -> Iterator[None]:
+    """Hold back what is written to file descriptor 2 (Ray's C++ core logs there) while the
+    body runs; write it out after a body that succeeded, drop it after one that raised."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+        except BaseException:
+            os.dup2(saved, 2)
+            raise
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+        held.seek(0)
+        text = held.read().decode(errors="replace")
+    if text:
+        sys.stderr.write(text)
 
 
 def _line(exc: BaseException) -> str:
