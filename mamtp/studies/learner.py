@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from mamtp.training.checkpoint import snapshots
+from mamtp.training.checkpoint import has_checkpoint, snapshots
 from mamtp.training.config import DELIVERY_FIELDS, load_config, read_run_config, train_from_dict
 from mamtp.training.evaluate import load_policy
 from mamtp_mj.evaluation.episodes import evaluate_2d
@@ -273,7 +273,7 @@ def main(argv: list[str] | None = None) -> None:
     dirs = [Path(out) / f"seed{s}" for s in seeds]
     if all((d / "run.json").is_file() for d in dirs):
         runs = [json.loads((d / "run.json").read_text()) for d in dirs]
-    elif all((d / "checkpoint.pt").is_file() for d in dirs):
+    elif all(has_checkpoint(d) for d in dirs):  # the newest pair or, if damaged, the previous
         runs = train_side_by_side(None, dirs, resume=True, progress=True)
     else:
         runs = train_side_by_side((task, cfg), dirs, seeds, progress=True)
