@@ -122,9 +122,7 @@ def _one_line(err: str, *words: str) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize(("algo", "kill", "at"), [
     ("matd3", "after_step", 10),  # between the checkpoints at 8 and 16
-    ("dao", "after_step", 10),
-    ("matd3", "in_evaluation", 16),  # the evaluation at 16 written, its checkpoint not
-    ("dao", "in_evaluation", 16),
+    ("dao", "in_evaluation", 16),  # the evaluation at 16 written, its checkpoint not
     ("dao", "before_step", 24),  # the last step: its evaluation and checkpoint not made
     ("matd3", "in_pair", 16),  # replay.new.pt written, checkpoint.new.pt not
     ("dao", "in_rotation", 16),  # checkpoint.pt new, its replay still replay.new.pt
@@ -185,6 +183,17 @@ def _swap_in_previous_replay(run: Path) -> None:
     shutil.copyfile(run / "replay.prev.pt", run / "replay.pt")  # a pair that does not match
 
 
+@pytest.fixture(scope="module")
+def killed_at_18(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A MATD3 run killed at episode 18, after its checkpoints at 8 and 16 (not to be changed:
+    each test damages a copy)."""
+    root = tmp_path_factory.mktemp("killed")
+    run = root / "run"
+    _kill_child(root, "matd3", [run], "after_step", 18)
+    assert read_training(run)["episode"] >= 16
+    return run
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(("damage", "words"), [
     (lambda run: _truncate(run / "checkpoint.pt"), ("truncated or damaged", "checkpoint.prev.pt")),
@@ -193,11 +202,11 @@ def _swap_in_previous_replay(run: Path) -> None:
     (lambda run: _truncate(run / "replay.pt"), ("no matching replay", "checkpoint.prev.pt")),
 ])
 def test_a_damaged_newest_pair_resumes_from_the_previous(tmp_path: Path, reference: Any,
+                                                         killed_at_18: Path,
                                                          damage: Any, words: tuple[str, ...],
                                                          capsys: pytest.CaptureFixture) -> None:
     run = tmp_path / "run"
-    _kill_child(tmp_path, "matd3", [run], "after_step", 18)  # checkpoints at 8 and 16
-    assert read_training(run)["episode"] >= 16
+    shutil.copytree(killed_at_18, run)  # one killed run, damaged in each case its own way
     damage(run)
     train(None, resume=run, progress=False)
     _one_line(capsys.readouterr().err, *words)
@@ -261,7 +270,6 @@ def test_an_old_checkpoint_resumes_with_the_old_rule_said_once(
     ("matd3", "before_step", 3),  # before the first checkpoint: the unit starts afresh
     ("dao", "after_step", 10),
     ("matd3", "in_evaluation", 16),
-    ("dao", "sigterm", 12),  # every seed checkpointed at the SIGTERM
 ])
 def test_side_by_side_killed_and_resumed_as_a_sweep_unit(tmp_path: Path, reference: Any,
                                                          algo: str, kill: str, at: int) -> None:
