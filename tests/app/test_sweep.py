@@ -51,6 +51,9 @@ checkpoint_every = 2
 [grid]
 "task.relative_speed" = [0.8, 1.0]
 """
+# one cell (relative speed 0.8), evaluated in 2D only
+ONE_CELL_2D_SWEEP = TINY_SWEEP.replace('evaluate = ["2d", "3d"]', 'evaluate = ["2d"]').replace(
+    '"task.relative_speed" = [0.8, 1.0]', '"task.relative_speed" = [0.8]')
 
 
 def write_sweep(tmp_path: Path, text: str = TINY_SWEEP) -> Path:
@@ -251,8 +254,7 @@ print(json.dumps([r["status"] for r in rows]))
 @needs_netns
 @pytest.mark.slow
 def test_a_worker_that_dies_has_its_unit_retried(tmp_path):
-    text = TINY_SWEEP.replace('evaluate = ["2d", "3d"]', 'evaluate = ["2d"]').replace(
-        '"task.relative_speed" = [0.8, 1.0]', '"task.relative_speed" = [0.8]')
+    text = ONE_CELL_2D_SWEEP
     script = tmp_path / "dies_once.py"
     script.write_text(DIES_ONCE)
     proc = run_isolated([sys.executable, str(script), str(write_sweep(tmp_path, text)),
@@ -306,8 +308,7 @@ def _netns_of(pid: int) -> str | None:
 @needs_netns
 @pytest.mark.slow
 def test_sigterm_to_the_driver_keeps_finished_rows_and_leaves_the_running_unit_resumable(tmp_path):
-    text = TINY_SWEEP.replace('evaluate = ["2d", "3d"]', 'evaluate = ["2d"]').replace(
-        '"task.relative_speed" = [0.8, 1.0]', '"task.relative_speed" = [0.8]').replace(
+    text = ONE_CELL_2D_SWEEP.replace(
         "episodes = 4", "episodes = 150").replace("checkpoint_every = 2", "checkpoint_every = 1000")
     path, out = write_sweep(tmp_path, text), tmp_path / "out"
     cmd = [*SWEEP_CMD, str(path), "--out", str(out), "--workers", "1"]

@@ -19,7 +19,7 @@ import time
 
 import pytest
 from loopback import in_loopback_netns, needs_netns
-from test_sweep import TINY_SWEEP, _netns_of, _rows, kill_namespace, write_sweep
+from test_sweep import ONE_CELL_2D_SWEEP, _netns_of, _rows, kill_namespace, write_sweep
 
 RECIPE = r"""
 import json, os, socket, subprocess, sys
@@ -75,8 +75,7 @@ print(json.dumps(res))
 @needs_netns
 @pytest.mark.slow
 def test_a_second_machine_needs_the_token_and_works_with_it(tmp_path):
-    text = TINY_SWEEP.replace('evaluate = ["2d", "3d"]', 'evaluate = ["2d"]').replace(
-        '"task.relative_speed" = [0.8, 1.0]', '"task.relative_speed" = [0.8]')
+    text = ONE_CELL_2D_SWEEP
     script = tmp_path / "recipe.py"
     script.write_text(RECIPE)
     ray_tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from loopback import in_loopback_netns, needs_netns
 from mamtp.training.checkpoint import read_training
-from test_sweep import TINY_SWEEP, _netns_of, kill_namespace, write_sweep
+from test_sweep import ONE_CELL_2D_SWEEP, TINY_SWEEP, _netns_of, kill_namespace, write_sweep
 
 SLOW_WRITER = """
 import sys, time
@@ -49,8 +49,7 @@ except KeyboardInterrupt:
     sys.exit(130)
 """
 
-STOP_SWEEP = TINY_SWEEP.replace('evaluate = ["2d", "3d"]', 'evaluate = ["2d"]').replace(
-    '"task.relative_speed" = [0.8, 1.0]', '"task.relative_speed" = [0.8]').replace(
+STOP_SWEEP = ONE_CELL_2D_SWEEP.replace(
     "seeds = [0, 1]", "seeds = [0, 1, 2]").replace("episodes = 4", "episodes = 5000").replace(
     "replay_size = 300", "replay_size = 20000").replace("checkpoint_every = 2",
                                                         "checkpoint_every = 100000")
