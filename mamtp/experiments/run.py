@@ -40,7 +40,7 @@ def add_parser(sub: Any) -> None:
                        description="Run the sweep of each figure (configs/experiments/fig<N>.toml, "
                                    "resumable) under a profile, then draw figN.png, figN.md and "
                                    "figN.json.")
-    p.add_argument("figure", choices=[*FIGURES, ALL], help="which figure, or all six")
+    p.add_argument("figure", choices=[*FIGURES, ALL], help="which figure, or all of the profile's")
     p.add_argument("--profile", choices=list(PROFILES), default="quick",
                    help="smoke: every pipeline, tiny; quick: all six figures in <= 6 h on 2 "
                         "cores; paper: the paper's training budget (for a Ray cluster)")
@@ -60,10 +60,11 @@ def add_parser(sub: Any) -> None:
 
 def command(args: argparse.Namespace) -> int:
     """The ``mamtp experiment`` command; its exit code (1 when a unit failed)."""
-    names = list(FIGURES) if args.figure == ALL else [args.figure]
+    profile = PROFILES[args.profile]
+    names = list(profile.covers or FIGURES) if args.figure == ALL else [args.figure]
     seeds = None if args.seeds is None else parse_seeds(args.seeds)
     out = args.out or str(Path("runs") / "experiments" / args.profile)
-    return run_experiment([FIGURES[n] for n in names], PROFILES[args.profile], out, seeds=seeds,
+    return run_experiment([FIGURES[n] for n in names], profile, out, seeds=seeds,
                           workers=args.workers, address=args.address, plot_only=args.plot_only)
 
 
@@ -83,7 +84,7 @@ def plan(figures: Sequence[Figure], profile: Profile,
         sweep = figure_sweep(figure, profile, seeds)
         name = sweep.settings.name
         if name in sweeps and sweeps[name].to_dict() != sweep.to_dict():
-            raise ExperimentError(f"{figure.file} names the sweep {name!r} of another figure "
+            raise ExperimentError(f"{profile.sweep_file(figure)} names the sweep {name!r} of another figure "
                                   "but differs from it")
         sweeps.setdefault(name, sweep)
         of[figure.name] = name

@@ -64,6 +64,7 @@ FIGURES = {f.name: f for f in (
     Figure("fig12", "Fig. 12: ablation over relative speed, 3v3", "task.relative_speed", SPEED),
 )}
 
+PAPER_FILE = "paper.toml"  # the paper profile's one sweep, for Figs. 10 to 12
 SMOKE_TRAIN = {"episodes": 4, "batch_size": 32, "replay_size": 300, "hidden": [16], "num_envs": 2,
                "warmup_steps": 16, "eval_every": 4, "eval_episodes": 2, "checkpoint_every": 2}
 
@@ -89,6 +90,18 @@ class Profile:
     task: dict[str, Any] = field(default_factory=dict)
     train: dict[str, Any] = field(default_factory=dict)
     ppo: dict[str, Any] = field(default_factory=dict)
+    files: dict[str, str] = field(default_factory=dict)
+    covers: tuple[str, ...] | None = None
+
+    def sweep_file(self, figure: Figure) -> Path:
+        """The sweep file of ``figure`` under this profile: ``files``' entry (a file of
+        ``configs/experiments/``), else the figure's own. A one-line ValueError for a figure
+        the profile does not cover."""
+        if self.covers is not None and figure.name not in self.covers:
+            raise ValueError(f"profile {self.name!r} covers only {', '.join(self.covers)} "
+                             f"(docs/experiments.md), not {figure.name}")
+        name = self.files.get(figure.name)
+        return figure.file if name is None else figure.file.with_name(name)
 
 
 PROFILES = {p.name: p for p in (
@@ -100,8 +113,12 @@ PROFILES = {p.name: p for p in (
             "n > 6), PPO 120,000 timesteps, 500 2D and 20 MuJoCo evaluation episodes per point",
             episodes=400, episodes_large=300, episodes_3d=20, ppo_timesteps=120_000,
             curve_points=10),
-    Profile("paper", "the paper's budget: 10,000 training episodes per run (15,000 for n > 6), "
-            "PPO 1,200,000 timesteps, 500 2D and 100 MuJoCo evaluation episodes per point"),
+    Profile("paper", "the paper's budget and stated settings for the DAO cells of Figs. 10 to 12 "
+            "only (3v3 at relative speed 1.0, POLICY3 and POLICY1, MATD3 and DAO-MATD3): "
+            "10,000 training episodes per run, batch 1024, learning rate 1e-3, 500 2D and 100 "
+            "MuJoCo evaluation episodes per point",
+            files={"fig10": PAPER_FILE, "fig11": PAPER_FILE, "fig12": PAPER_FILE},
+            covers=("fig10", "fig11", "fig12")),
 )}
 
 
@@ -132,14 +149,15 @@ def _overrides(profile: Profile, episodes: int | None, eval_every: int | None) -
 def figure_sweep(figure: Figure, profile: Profile, seeds: Sequence[int] | None = None) -> Sweep:
     """The figure's sweep under ``profile`` (``seeds``: None, the profile's). One-line
     :class:`~mamtp.sweep.spec.SweepError` for a bad file or value."""
-    raw = tomllib.loads(figure.file.read_text())
+    file = profile.sweep_file(figure)
+    raw = tomllib.loads(file.read_text())
     if profile.x_points is not None and not figure.curves:
         _grid_subset(raw, figure.x_field, profile.x_points)
     seeds = list(profile.seeds if seeds is None else seeds)
     sweep = build_sweep(raw, seeds, _overrides(profile, None, None))
     large = {c.task.n_pursuers > LARGE_TEAM for c in sweep.cells}
     if len(large) > 1:
-        raise ValueError(f"{figure.file}: mixes teams of n <= {LARGE_TEAM} and n > {LARGE_TEAM}, "
+        raise ValueError(f"{file}: mixes teams of n <= {LARGE_TEAM} and n > {LARGE_TEAM}, "
                          "whose training budgets differ; split it")
     episodes = profile.episodes_large if large == {True} else profile.episodes
     eval_every = None

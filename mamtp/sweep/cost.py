@@ -24,6 +24,10 @@ EVAL2D_S_PER_STEP_3V3 = 36e-6  # evaluate_2d with a trained actor (shipped polic
 EVAL3D_EPISODES_PER_S_3V3 = 1.8  # README: eval3d_episodes_per_s_3v3 (one process, B = 32)
 EVAL3D_EPISODES_PER_S_9V9 = 0.22
 PPO_S_PER_TIMESTEP = 70.0 / 122_880  # examples/README.md: 122,880 timesteps in 70 s of CPU
+# the training cost per environment step at batch 1024 over batch 256 (3v3_matd3 settings, 256
+# episodes each, measured back to back here); the updates' share grows linearly with the batch
+BATCH_1024_OVER_256 = 2.74
+UPDATE_SHARE_AT_256 = (BATCH_1024_OVER_256 - 1.0) / 3.0
 SIDE_BY_SIDE_SPEEDUP_MAX = 1.37  # README: seed_batch_speedup_4 (seeds of a cell side by side)
 UNIT_OVERHEAD_S = 3.0  # per unit: imports, plots, files (the smoke profile, measured here)
 
@@ -50,7 +54,12 @@ def _matd3_train_s(sweep: Sweep, cell: Any) -> float:
     per_step = _scale(cell.task.n_pursuers, TRAIN_S_PER_STEP_3V3, TRAIN_S_PER_STEP_6V6, 6)
     seeds = len(s.seeds)
     speedup = min(SIDE_BY_SIDE_SPEEDUP_MAX, 1 + 0.15 * (seeds - 1)) if s.side_by_side else 1.0
-    return cell.train.episodes * _steps(cell) * per_step / speedup
+    return cell.train.episodes * _steps(cell) * per_step * _batch_factor(cell) / speedup
+
+
+def _batch_factor(cell: Any) -> float:
+    """Training cost per step at the cell's batch over that at the measured batch 256."""
+    return 1.0 + UPDATE_SHARE_AT_256 * (cell.train.batch_size / 256 - 1.0)
 
 
 @dataclass(frozen=True)

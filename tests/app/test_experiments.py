@@ -18,7 +18,7 @@ import pytest
 from loopback import in_loopback_netns, needs_netns
 
 from mamtp.cli import main
-from mamtp.experiments.spec import FIGURES, PROFILES, figure_sweep
+from mamtp.experiments.spec import FIGURES, PROFILES, Profile, figure_sweep
 from mamtp.sweep.spec import Learner
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "experiments"
@@ -50,24 +50,49 @@ def check_figure_files(out: Path, name: str, profile: str, n_x: int) -> dict:
 
 
 # ---- the figures' files and profiles (no Ray) ----
-def test_every_figure_resolves_under_every_profile_with_the_papers_settings():
+def test_every_figure_resolves_under_every_profile_that_covers_it_with_the_papers_settings():
     for profile in PROFILES.values():
         for figure in FIGURES.values():
+            if profile.covers is not None and figure.name not in profile.covers:
+                with pytest.raises(ValueError, match=f"covers only .* not {figure.name}$"):
+                    figure_sweep(figure, profile)
+                continue
             sweep = figure_sweep(figure, profile)
             names = {c.series for c in sweep.cells}
-            assert names <= SERIES and "mamtp" in names
+            assert names <= SERIES and ("mamtp" in names) == (profile.name != "paper")
             for cell in sweep.cells:
                 shipped = cell.series == "mamtp"
                 assert cell.task.observe_rates == shipped and cell.train.pn_prior == shipped
                 if cell.learner is Learner.PPO:
                     assert figure.name in ("fig9", "fig12") and cell.ppo.timesteps >= 1
-    fig8 = {c.id: c for c in figure_sweep(FIGURES["fig8"], PROFILES["paper"]).cells}
+    as_is = Profile("as-is", "the files as they stand")
+    fig8 = {c.id: c for c in figure_sweep(FIGURES["fig8"], as_is).cells}
     no, sample = fig8["policy3-no,n_pursuers=9,n_evaders=9"], fig8["policy3-sample,n_pursuers=9,n_evaders=9"]
     assert (no.task.avoid_radius, no.task.apf_gamma) == (0.7, 0.5)
     assert (sample.task.avoid_radius, sample.task.apf_gamma, sample.task.max_steps) == (0.5, 0.1, 1000)
     assert no.train.episodes == 15000 and no.task.allocation == "policy3-no"
     assert figure_sweep(FIGURES["fig10"], PROFILES["quick"]).to_dict() == \
         figure_sweep(FIGURES["fig11"], PROFILES["quick"]).to_dict()  # one sweep for both
+
+
+def test_the_paper_profile_is_one_sweep_of_the_dao_cells_with_the_papers_stated_settings():
+    """Figs. 10 to 12 under ``paper``: one sweep, 3v3 at 1.0, POLICY3 and POLICY1 with MATD3 and
+    DAO-MATD3, 10,000 episodes, batch 1024, lr 1e-3, gamma 0.95, replay 1e5, epsilon 100."""
+    from mamtp.experiments.run import plan
+
+    paper = PROFILES["paper"]
+    sweeps, of = plan([FIGURES[f] for f in paper.covers], paper, None)
+    assert set(of.values()) == set(sweeps) == {"paper_3v3_v1.0"}
+    cells = {c.series: c for c in sweeps["paper_3v3_v1.0"].cells}
+    assert set(cells) == {"policy3", "policy1", "policy3-dao", "policy1-dao"}
+    for series, cell in cells.items():
+        t = cell.train
+        assert (cell.task.n_pursuers, cell.task.n_evaders, cell.task.relative_speed) == (3, 3, 1.0)
+        assert cell.task.allocation == series.split("-")[0]
+        assert t.algo == ("dao-matd3" if series.endswith("-dao") else "matd3")
+        assert (t.episodes, t.batch_size, t.actor_lr, t.critic_lr) == (10000, 1024, 1e-3, 1e-3)
+        assert (t.gamma, t.replay_size, t.dao_epsilon) == (0.95, 100_000, 100)
+    assert sweeps["paper_3v3_v1.0"].settings.episodes_3d == 100
 
 
 def test_the_quick_profile_is_estimated_to_fit_six_hours_on_two_cores(tmp_path):
@@ -216,3 +241,15 @@ def test_curve_evaluations_are_filed_under_the_multiple_of_eval_every_they_fell_
     assert two_d[40]["success_rate"] == 0.5 and two_d[120]["success_rate"] == 0.8
     three_d = _curve_reports(Res(), row, "3d")
     assert {k: v["success_rate"] for k, v in three_d.items()} == {40: 0.1, 120: 0.2}
+
+
+def test_the_time_model_scales_training_with_the_batch_as_measured():
+    """Batch 256 is the measured rate (factor 1); batch 1024 costs the measured 2.74 times per
+    step; the factor is linear in the batch in between (the updates' share grows with it)."""
+    from dataclasses import replace
+
+    from mamtp.sweep.cost import _batch_factor
+
+    cell = figure_sweep(FIGURES["fig9"], PROFILES["quick"]).cells[0]
+    with_batch = [replace(cell, train=replace(cell.train, batch_size=b)) for b in (256, 640, 1024)]
+    assert [_batch_factor(c) for c in with_batch] == pytest.approx([1.0, 1.87, 2.74])
