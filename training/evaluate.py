@@ -40,6 +40,7 @@ def actor_policy(actor: StackedMLP, leader: int | None) -> Policy:
     """Policy of stacked actors: each pursuer its own actor, or actor ``leader`` for all (DAO)."""
     n, obs_dim = actor.groups, actor.sizes[0]
     device = actor.weights[0].device
+    forward = actor.frozen(leader)  # the weights picked once: most of a small call's cost
 
     @torch.no_grad()
     def policy(obs: np.ndarray) -> np.ndarray:
@@ -50,9 +51,9 @@ def actor_policy(actor: StackedMLP, leader: int | None) -> Policy:
         if leader is None:
             if k != n:
                 raise ValueError(f"{k} pursuers observed; this policy has {n} actors")
-            a = actor(o.transpose(0, 1))[..., 0].T
+            a = forward(o.transpose(0, 1))[..., 0].T
         else:
-            a = actor(o.reshape(1, b * k, obs_dim), index=leader).reshape(b, k)
+            a = forward(o.reshape(1, b * k, obs_dim)).reshape(b, k)
         return a.cpu().numpy().astype(np.float64)
 
     return policy

@@ -94,6 +94,13 @@ class StackedMLP(nn.Module):
         int kept as G' = 1);
         ``detach`` uses the weights without recording their gradients (inputs still get one).
         """
+        ws, bs = self._layers(index, detach)
+        return self._run(x, ws, bs)
+
+    def _layers(self, index: slice | int | None, detach: bool
+                ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The weights and biases of the networks ``index`` picks (views: in-place updates of
+        the parameters show through), detached when ``detach``."""
         ws, bs = list(self.weights), list(self.biases)
         if index is not None:
             idx = slice(index, index + 1) if isinstance(index, int) else index
@@ -102,6 +109,9 @@ class StackedMLP(nn.Module):
         if detach:
             ws = [w.detach() for w in ws]
             bs = [b.detach() for b in bs]
+        return ws, bs
+
+    def _run(self, x: torch.Tensor, ws: list[torch.Tensor], bs: list[torch.Tensor]) -> torch.Tensor:
         g = ws[0].shape[0]
         if x.dim() == 2:
             h = torch.matmul(x, ws[0]) + bs[0]  # broadcast [B, in] @ [G, in, out]
@@ -113,6 +123,14 @@ class StackedMLP(nn.Module):
             h = torch.baddbmm(b, torch.relu_(h), w)
         h = add_skip(h, x, self.skip, self.residual_bound, self.prior)
         return torch.tanh(h) if self.out_tanh else h
+
+    def frozen(self, index: slice | int | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+        """``forward(x, index, detach=True)`` as a function that picks and detaches the weights
+        once (the same operations, bit for bit; for calls without gradients, e.g. evaluation,
+        where that picking costs more than the tiny networks). The weights are views: in-place
+        updates of the parameters (optimiser steps, soft updates, ``load_state_dict``) show."""
+        ws, bs = self._layers(index, detach=True)
+        return lambda x: self._run(x, ws, bs)
 
     @torch.no_grad()
     def clip_grad_norm_per_group_(self, max_norm: float) -> None:

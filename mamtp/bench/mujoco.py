@@ -111,7 +111,10 @@ def bench_mujoco(
     out["rtk_rate_hz"] = 1.0 / (nav.timing.imu_dt * nav.timing.rtk_every)
     out["estimator_rate_hz"] = 1.0 / nav.estimator_dt
     out["sim_seconds"] = float(seconds)
-    out.update(bench_eval3d(policy_steps=30 if seconds < 2 else 150))
+    quick = seconds < 2
+    out.update(bench_eval3d(policy_steps=30 if quick else 150,
+                            batches=(1, 16) if quick else (1, 4, 16, 32, 64, 128),
+                            episodes={"3v3": 2, "9v9": 2} if quick else None))
     out.update(bench_stepping(steps=100 if seconds < 2 else 1000))
     return out
 
@@ -125,54 +128,120 @@ def _shipped():
     return task, load_policy(None, task)
 
 
-def _policy_steps_per_s(task, policy, batch: int, policy_steps: int) -> float:
-    """Policy steps (of one environment) per wall second of a batched Pursuit3D, rtk sensors,
-    the policy called per environment as ``evaluate_3d`` calls it; auto-reset keeps every
-    arena busy."""
-    from mamtp_mj.sim3d.pursuit3d import Pursuit3D
+def _hover_datas(n: int, batch: int) -> tuple[mujoco.MjModel, list[mujoco.MjData]]:
+    """``batch`` hovering arenas of the n v n scene (sensors on), each rotor at hover thrust."""
+    scene = build_scene(n, n)
+    model, data = _hover_data(scene, True)
+    datas = [mujoco.MjData(model) for _ in range(batch)]
+    for d in datas:
+        d.qpos[:], d.qvel[:] = data.qpos, data.qvel
+        d.ctrl[:] = scene.hover_thrust_per_rotor
+        mujoco.mj_forward(model, d)
+    return model, datas
 
-    env = Pursuit3D(task, seed=list(range(batch)), sensors="rtk", num_envs=batch, auto_reset=True)
-    obs = env.reset()
-    act = np.zeros((batch, task.n_pursuers))
-    rounds = max(1, policy_steps // batch)
+
+def _bare_steps_per_s(model: mujoco.MjModel, datas: list[mujoco.MjData], rounds: int) -> float:
+    """Arena-physics-steps per second of a bare loop of ``mj_step`` over ``datas``."""
+    step = mujoco.mj_step
     start = time.perf_counter()
     for _ in range(rounds):
-        for k in range(batch):
-            act[k] = policy(obs[k:k + 1])[0]
-        obs, *_ = env.step(act)
-    return rounds * batch / (time.perf_counter() - start)
+        for d in datas:
+            step(model, d)
+    return rounds * len(datas) / (time.perf_counter() - start)
 
 
-def bench_eval3d(policy_steps: int = 150, batches: tuple[int, ...] = (1, 4, 16, 32)) -> dict[str, float]:
-    """Batched MuJoCo evaluation in one process (shipped policy, rtk sensors): policy steps per
-    second at each batch size (3v3, about ``policy_steps`` of them each), the speed-up of
-    B = 16 over B = 1 measured in the same run, and episodes per second at the best B for the
-    shipped task (3v3) and for 9v9 (the same policy is not for 9 pursuers: a scripted pure
-    pursuit stands in, the cost per step is the simulator's)."""
-    from mamtp_mj.evaluation.eval3d import run_episodes_3d_ids
-    from mamtp_mj.evaluation.scripted import pure_pursuit_policy
+def _batched_eval(task, policy, batch: int, threads: int = 1):
+    """A batched, auto-resetting Pursuit3D (rtk sensors) and a function that flies
+    ``policy_steps`` policy steps of every arena, the policy called per environment as
+    ``evaluate_3d`` calls it; the function returns arena-physics-steps per second."""
+    from mamtp_mj.sim3d.pursuit3d import Pursuit3D
 
-    task, policy = _shipped()
-    out: dict[str, float] = {}
-    rates = {}
-    for b in batches:
-        rates[b] = _policy_steps_per_s(task, policy, b, max(policy_steps, b))
-        out[f"eval3d_policy_steps_per_s_3v3_b{b}"] = rates[b]
-    out["eval3d_batch_speedup_b16"] = rates[16] / rates[1]
-    best = max(rates, key=rates.get)
-    out["eval3d_best_batch"] = best
-    episodes = max(2, policy_steps // 40)
-    for tag, t, pol in (("3v3", task, policy),):
+    env = Pursuit3D(task, seed=list(range(batch)), sensors="rtk", num_envs=batch,
+                    auto_reset=True, threads=threads)
+    state = {"obs": env.reset()}
+    act = np.zeros((batch, task.n_pursuers))
+
+    def fly(policy_steps: int) -> float:
+        obs = state["obs"]
         start = time.perf_counter()
-        run_episodes_3d_ids(t, pol, range(episodes), seed=0, batch=best)
-        out[f"eval3d_episodes_per_s_{tag}"] = episodes / (time.perf_counter() - start)
+        for _ in range(policy_steps):
+            for k in range(batch):
+                act[k] = policy(obs[k:k + 1])[0]
+            obs, *_ = env.step(act)
+        wall = time.perf_counter() - start
+        state["obs"] = obs
+        return policy_steps * batch * env.physics_per_step / wall
+
+    return env, fly
+
+
+def physics_fraction(task, policy, batch: int, policy_steps: int, repeats: int = 2,
+                     threads: int = 1) -> tuple[float, float, float]:
+    """(fraction, evaluation rate, bare rate): arena-physics-steps per second of a batched
+    evaluation (``threads`` physics threads) over those of a bare ``mj_step`` loop over
+    ``batch`` hovering arenas of the same scene, interleaved, best of ``repeats`` each."""
+    env, fly = _batched_eval(task, policy, batch, threads)
+    model, datas = _hover_datas(task.n_pursuers, batch)
+    fly(2)  # warm: first steps, estimator start
+    best_eval = best_bare = 0.0
+    for _ in range(repeats):
+        best_eval = max(best_eval, fly(policy_steps))
+        best_bare = max(best_bare, _bare_steps_per_s(model, datas, policy_steps * env.physics_per_step))
+    env.close()
+    return best_eval / best_bare, best_eval, best_bare
+
+
+def _physics_per_step(task) -> int:
+    from mamtp_mj.sim3d.quadrotors import SimConfig
+
+    return round(task.dt / SimConfig().physics_timestep)
+
+
+def _teams(task, policy):
+    """The benchmarked teams: the shipped 3v3 policy, and 9v9 with scripted pure pursuit (the
+    shipped policy is not for 9 pursuers: the cost per step is the simulator's)."""
     from dataclasses import replace
 
+    from mamtp_mj.evaluation.scripted import pure_pursuit_policy
+
     t9 = replace(task, n_pursuers=9, n_evaders=9, observe_rates=False)
-    start = time.perf_counter()
-    run_episodes_3d_ids(t9, pure_pursuit_policy(t9), range(max(2, episodes // 2)), seed=0,
-                        batch=best)
-    out["eval3d_episodes_per_s_9v9"] = max(2, episodes // 2) / (time.perf_counter() - start)
+    return {"3v3": (task, policy), "9v9": (t9, pure_pursuit_policy(t9))}
+
+
+def bench_eval3d(policy_steps: int = 150, batches: tuple[int, ...] = (1, 4, 16, 32, 64),
+                 episodes: dict[str, int] | None = None) -> dict[str, float]:
+    """Batched MuJoCo evaluation in one process (rtk sensors, estimator, controller, command
+    chain, policy, rules, auto-reset), against the bare physics of the same arenas.
+
+    ``eval3d_physics_fraction_{3v3,9v9}``: the best over B of ``physics_fraction`` (one thread);
+    ``..._b{B}`` each B, ``eval3d_best_batch_{team}`` the best B, ``..._threads2`` the best B's
+    fraction with the physics on two threads; ``eval3d_policy_steps_per_s_3v3_b{B}`` and
+    ``eval3d_batch_speedup_b16`` as before; ``eval3d_episodes_per_s_{3v3,9v9}``: episodes of
+    ``run_episodes_3d_ids`` per second at the best B, one process, one thread (``episodes``
+    per team; default two batches at 3v3, one at 9v9)."""
+    from mamtp_mj.evaluation.eval3d import run_episodes_3d_ids
+
+    out: dict[str, float] = {}
+    for tag, (task, policy) in _teams(*_shipped()).items():
+        steps = policy_steps if tag == "3v3" else max(20, policy_steps // 3)
+        fractions = {}
+        for b in batches:
+            per_arena = max(4, steps // b)
+            fractions[b], rate, _ = physics_fraction(task, policy, b, per_arena)
+            out[f"eval3d_physics_fraction_{tag}_b{b}"] = fractions[b]
+            if tag == "3v3":
+                out[f"eval3d_policy_steps_per_s_3v3_b{b}"] = rate / _physics_per_step(task)
+        best = max(fractions, key=fractions.get)
+        out[f"eval3d_physics_fraction_{tag}"] = fractions[best]
+        out[f"eval3d_best_batch_{tag}"] = best
+        out[f"eval3d_physics_fraction_{tag}_threads2"] = physics_fraction(
+            task, policy, best, max(4, steps // best), threads=2)[0]
+        count = (episodes or {}).get(tag, best * (2 if tag == "3v3" else 1))
+        start = time.perf_counter()
+        run_episodes_3d_ids(task, policy, range(count), seed=0, batch=best)
+        out[f"eval3d_episodes_per_s_{tag}"] = count / (time.perf_counter() - start)
+    out["eval3d_batch_speedup_b16"] = (out["eval3d_policy_steps_per_s_3v3_b16"]
+                                       / out["eval3d_policy_steps_per_s_3v3_b1"])
     return out
 
 
@@ -183,17 +252,8 @@ def bench_stepping(steps: int = 1000, batch: int = 16) -> dict[str, float]:
     from mujoco import rollout
 
     scene = build_scene(3, 3)
-    model, data = _hover_data(scene, True)
-    datas = [mujoco.MjData(model) for _ in range(batch)]
-    for d in datas:
-        d.qpos[:], d.qvel[:] = data.qpos, data.qvel
-        d.ctrl[:] = scene.hover_thrust_per_rotor
-        mujoco.mj_forward(model, d)
-    start = time.perf_counter()
-    for _ in range(steps):
-        for d in datas:
-            mujoco.mj_step(model, d)
-    loop = steps / (time.perf_counter() - start)
+    model, datas = _hover_datas(3, batch)
+    loop = _bare_steps_per_s(model, datas, steps) / batch
     spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
     state = np.empty((batch, mujoco.mj_stateSize(model, spec)))
     for k, d in enumerate(datas):

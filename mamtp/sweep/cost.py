@@ -12,6 +12,7 @@ from typing import Any
 
 from mamtp.sweep.spec import Learner, Sweep
 from mamtp.training.learners import learner
+from mamtp_mj.evaluation.eval3d import episodes_per_s
 
 TRAIN_S_PER_STEP_3V3 = 0.49e-3  # s per environment step, updates included (3v3_matd3 settings)
 TRAIN_S_PER_STEP_6V6 = 0.83e-3  # the same at 6v6
@@ -21,8 +22,6 @@ STEPS_PER_EPISODE_PER_PURSUER = 80  # training episodes average 240 steps at 3v3
 FROM_SCRATCH_STEPS_FACTOR = 1.6
 WITH_PRIOR_STEPS_FACTOR = 0.85
 EVAL2D_S_PER_STEP_3V3 = 36e-6  # evaluate_2d with a trained actor (shipped policy, 500 episodes)
-EVAL3D_EPISODES_PER_S_3V3 = 1.8  # README: eval3d_episodes_per_s_3v3 (one process, B = 32)
-EVAL3D_EPISODES_PER_S_9V9 = 0.22
 PPO_S_PER_TIMESTEP = 70.0 / 122_880  # examples/README.md: 122,880 timesteps in 70 s of CPU
 # the training cost per environment step at batch 1024 over batch 256 (3v3_matd3 settings, 256
 # episodes each, measured back to back here); the updates' share grows linearly with the batch
@@ -87,7 +86,7 @@ def _eval_s(cell: Any, episodes_2d: int, episodes_3d: int, sims: Sequence[str]) 
     if "2d" in sims:
         out += episodes_2d * _steps(cell) * EVAL2D_S_PER_STEP_3V3 * (n / 3) ** 0.7
     if "3d" in sims:
-        out += episodes_3d / _scale(n, EVAL3D_EPISODES_PER_S_3V3, EVAL3D_EPISODES_PER_S_9V9, 9)
+        out += episodes_3d / episodes_per_s(n)  # one process (mamtp bench mujoco)
     return out
 
 

@@ -8,8 +8,10 @@ same whichever process runs it and whatever the batch size.
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
+import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -29,24 +31,51 @@ def summarize_3d(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 DEFAULT_BATCH = 16  # environments per worker process (mamtp bench mujoco: eval3d_batch_speedup_b16)
+# measured episodes per second of one process at the best batch (mamtp bench mujoco:
+# eval3d_episodes_per_s_3v3 / _9v9); a power law in the team size between and beyond
+EPISODES_PER_S_3V3 = 1.8
+EPISODES_PER_S_9V9 = 0.22
+ESTIMATE_ABOVE_S = 20.0  # an evaluation estimated longer than this prints its estimate first
+
+
+def episodes_per_s(n_pursuers: int) -> float:
+    """Modelled 3D episodes per second of one process for teams of ``n_pursuers``."""
+    power = math.log(EPISODES_PER_S_9V9 / EPISODES_PER_S_3V3) / math.log(3.0)
+    return EPISODES_PER_S_3V3 * (n_pursuers / 3) ** power
+
+
+def estimate_s(task: TaskConfig, episodes: int, workers: int) -> float:
+    """Modelled wall seconds of ``episodes`` 3D episodes of ``task`` on ``workers`` processes."""
+    return episodes / episodes_per_s(task.n_pursuers) / max(1, workers)
 
 
 def run_episodes_3d_ids(task: TaskConfig, policy: Policy, ids: Sequence[int], seed: int,
                         sensors: str = "rtk", sim: SimConfig | None = None,
                         progress: Callable[[int], None] | None = None,
-                        batch: int | None = None) -> list[dict[str, Any]]:
+                        batch: int | None = None, threads: int = 1) -> list[dict[str, Any]]:
     """Run the 3D episodes ``ids`` (episode seeds as in the 2D evaluation); one record each.
 
     ``batch`` environments (default ``DEFAULT_BATCH``) are flown together in one batched
     ``Pursuit3D``: each slot takes the next episode id as soon as its episode ends. The policy
     is called once per environment (a batched call of a torch network is not bitwise the same
-    for every batch size), so every record is that of the episode flown alone.
+    for every batch size), so every record is that of the episode flown alone. ``threads``:
+    the arenas' physics steps share this many threads (the same records).
     """
     ids = list(ids)
     if not ids:
         return []
     b = max(1, min(DEFAULT_BATCH if batch is None else int(batch), len(ids)))
-    env = Pursuit3D(task, sensors=sensors, sim=sim, num_envs=b)
+    env = Pursuit3D(task, sensors=sensors, sim=sim, num_envs=b, threads=threads)
+    try:
+        return _fly_episodes(env, task, policy, ids, seed, progress)
+    finally:
+        env.close()
+
+
+def _fly_episodes(env: Pursuit3D, task: TaskConfig, policy: Policy, ids: list[int], seed: int,
+                  progress: Callable[[int], None] | None) -> list[dict[str, Any]]:
+    """The loop of :func:`run_episodes_3d_ids` over a built environment of B slots."""
+    b = env.num_envs
     slot_ep = list(ids[:b])
     queue = ids[b:][::-1]
     obs = env.reset(seed=[episode_seed(seed, e) for e in slot_ep])
@@ -90,28 +119,45 @@ _WORKER: dict[str, Any] = {}
 def _worker_run(chunk: Sequence[int]) -> list[dict[str, Any]]:
     """A chunk of episodes in a worker process (forked: the policy is inherited, not pickled)."""
     w = _WORKER
+    done = w["done"]
+
+    def count(k: int) -> None:
+        with done.get_lock():
+            done.value += k
+
     return run_episodes_3d_ids(w["task"], w["policy"], chunk, w["seed"], w["sensors"], w["sim"],
-                               batch=w["batch"])
+                               progress=count, batch=w["batch"], threads=w["threads"])
 
 
 def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
                 sensors: str = "rtk", sim: SimConfig | None = None,
                 progress: bool = False, workers: int | None = None,
-                batch: int | None = None) -> dict[str, Any]:
+                batch: int | None = None, threads: int | None = None) -> dict[str, Any]:
     """Evaluate ``policy`` for ``episodes`` MuJoCo episodes (the 2D evaluation's episode seeds).
 
     ``workers`` processes share the episodes (default: one per CPU core, at most 4; 1 runs
     in this process), each a contiguous chunk of episode ids flown ``batch`` at a time
-    (default ``DEFAULT_BATCH``) in one batched ``Pursuit3D``; every episode's result is the
-    same whichever process runs it and whatever the batch.
+    (default ``DEFAULT_BATCH``) in one batched ``Pursuit3D`` whose physics steps share
+    ``threads`` threads (default: the cores the processes leave, at least 1); every
+    episode's result is the same whichever process runs it, whatever the batch and threads.
+    With ``progress``, an evaluation estimated above ``ESTIMATE_ABOVE_S`` prints its estimate
+    first (stderr), and a bar shows the episodes as they end.
     """
     if episodes < 1:
         raise ValueError(f"episodes={episodes} is not allowed: must be at least 1")
     if batch is not None and int(batch) < 1:
         raise ValueError(f"batch={batch} is not allowed: must be at least 1")
+    if threads is not None and int(threads) < 1:
+        raise ValueError(f"threads={threads} is not allowed: must be at least 1")
+    cores = os.cpu_count() or 1
     if workers is None:
-        workers = max(1, min(4, os.cpu_count() or 1, episodes))
+        workers = max(1, min(4, cores, episodes))
     workers = max(1, min(workers, episodes))
+    if "fork" not in mp.get_all_start_methods():
+        workers = 1
+    threads = max(1, cores // workers) if threads is None else int(threads)
+    if progress:
+        _print_estimate(task, episodes, workers)
     ids = list(range(episodes))
     bar = None
     if progress:
@@ -119,25 +165,48 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
 
         bar = tqdm(total=episodes, desc=f"eval 3d ({sensors})", unit="ep", leave=False)
     try:
-        if workers <= 1 or "fork" not in mp.get_all_start_methods():
+        if workers <= 1:
             records = run_episodes_3d_ids(task, policy, ids, seed, sensors, sim,
                                           progress=None if bar is None else bar.update,
-                                          batch=batch)
+                                          batch=batch, threads=threads)
         else:
-            _WORKER.clear()
-            _WORKER.update(task=task, policy=policy, seed=seed, sensors=sensors, sim=sim,
-                           batch=batch)
-            chunks = [list(c) for c in np.array_split(np.array(ids), workers) if len(c)]
-            chunks = [[int(e) for e in c] for c in chunks]
-            with mp.get_context("fork").Pool(workers) as pool:
-                records = []
-                for recs in pool.imap_unordered(_worker_run, chunks):
-                    records.extend(recs)
-                    if bar is not None:
-                        bar.update(len(recs))
-            _WORKER.clear()
-            records.sort(key=lambda r: r["episode"])
+            records = _in_workers(task, policy, ids, seed, sensors, sim, batch, threads,
+                                  workers, bar)
     finally:
         if bar is not None:
             bar.close()
     return summarize_3d(records)
+
+
+def _print_estimate(task: TaskConfig, episodes: int, workers: int) -> None:
+    wall = estimate_s(task, episodes, workers)
+    if wall > ESTIMATE_ABOVE_S:
+        minutes = f"{wall / 60:.0f} min" if wall >= 90 else f"{wall:.0f} s"
+        print(f"eval 3d: {episodes} episodes of {task.n_pursuers} v {task.n_evaders} on "
+              f"{workers} process{'es' if workers > 1 else ''}, about {minutes}", file=sys.stderr)
+
+
+def _in_workers(task: TaskConfig, policy: Policy, ids: list[int], seed: int, sensors: str,
+                sim: SimConfig | None, batch: int | None, threads: int, workers: int,
+                bar: Any) -> list[dict[str, Any]]:
+    """The episodes ``ids`` in ``workers`` forked processes, a contiguous chunk each; the bar
+    follows the episodes as they end in any worker (a shared counter)."""
+    ctx = mp.get_context("fork")
+    done = ctx.Value("i", 0)
+    _WORKER.clear()
+    _WORKER.update(task=task, policy=policy, seed=seed, sensors=sensors, sim=sim, batch=batch,
+                   threads=threads, done=done)
+    chunks = [[int(e) for e in c] for c in np.array_split(np.array(ids), workers) if len(c)]
+    try:
+        with ctx.Pool(workers) as pool:
+            result = pool.map_async(_worker_run, chunks)
+            while not result.ready():
+                result.wait(0.5)
+                if bar is not None:
+                    bar.update(done.value - bar.n)
+            records = [r for recs in result.get() for r in recs]
+    finally:
+        _WORKER.clear()
+    if bar is not None:
+        bar.update(len(records) - bar.n)
+    return sorted(records, key=lambda r: r["episode"])

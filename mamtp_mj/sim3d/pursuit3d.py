@@ -33,21 +33,26 @@ class Pursuit3D(PursuitEpisode):
     :meth:`reset` or :meth:`reset_envs`). Environment b's episode is that of a single
     ``Pursuit3D`` seeded ``seed[b]`` (its own generator, its own sensor-noise streams),
     whatever B. ``frame_hook`` (called with this environment after every physics step, for
-    rendering) and the greying of captured evaders need B = 1. The dynamics' scene, model,
+    rendering) and the greying of captured evaders need B = 1. ``threads``: the arenas' physics
+    steps share this many threads (the same episodes; :meth:`close` stops them). The dynamics' scene, model,
     data, controller, navigator and command chain are attributes of the same names.
     """
 
     def __init__(self, task: TaskConfig, seed: int | Sequence[int] | None = None,
                  sensors: str = "rtk", sim: SimConfig | None = None,
                  frame_hook: Callable[[Pursuit3D], None] | None = None,
-                 num_envs: int = 1, auto_reset: bool = False) -> None:
+                 num_envs: int = 1, auto_reset: bool = False, threads: int = 1) -> None:
         on_frame = None if frame_hook is None else (lambda: frame_hook(self))
-        self.quads = q = Quadrotors(task, num_envs, sensors, sim, on_frame)
+        self.quads = q = Quadrotors(task, num_envs, sensors, sim, on_frame, threads)
         self.frame_hook = frame_hook
         self.sim, self.sensors, self.physics_per_step = q.sim, q.sensors, q.physics_per_step
         self.scene, self.model, self.datas, self.data = q.scene, q.model, q.datas, q.data
         self.controller, self.navigator, self.commands = q.controller, q.navigator, q.commands
         super().__init__(task, q, seed, auto_reset)
+
+    def close(self) -> None:
+        """Stop the physics threads, if any."""
+        self.quads.close()
 
     @property
     def altitude_error(self) -> float | np.ndarray:

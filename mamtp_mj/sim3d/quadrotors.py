@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -77,7 +78,8 @@ class Quadrotors:
     rendering) and the greying of captured evaders need B = 1."""
 
     def __init__(self, task: TaskConfig, num_envs: int = 1, sensors: str = "rtk",
-                 sim: SimConfig | None = None, on_frame: Callable[[], None] | None = None) -> None:
+                 sim: SimConfig | None = None, on_frame: Callable[[], None] | None = None,
+                 threads: int = 1) -> None:
         if sensors not in PRESETS:
             raise ValueError(f"sensors={sensors!r} is not allowed: one of {', '.join(PRESETS)}")
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
@@ -85,6 +87,11 @@ class Quadrotors:
         self.task, self.n, self.num_envs = task, task.n_pursuers, int(num_envs)
         if on_frame is not None and self.num_envs > 1:
             raise ValueError(f"frame_hook needs num_envs=1 (got {num_envs}): it renders one arena")
+        if not (isinstance(threads, (int, np.integer)) and threads >= 1):
+            raise ValueError(f"threads={threads!r} is not allowed: must be an int >= 1")
+        # mj_step releases the GIL: the arenas' physics steps run on this many threads
+        self.threads = min(int(threads), self.num_envs)
+        self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
         self.sim = sim or SimConfig()
         self.sensors = sensors
         self.on_frame = on_frame
@@ -308,11 +315,23 @@ class Quadrotors:
             self._ctrl_views[b][:] = ctrl[b]
 
     def _physics_step(self, live_idx: list[int], contact: np.ndarray) -> list[int]:
-        """One ``mj_step`` of every live arena; marks pursuer contacts in ``contact`` [B] and
-        returns the arenas that diverged."""
+        """One ``mj_step`` of every live arena (on ``threads`` threads, each a contiguous share
+        of them: the arenas are independent, so the result is the same); marks pursuer
+        contacts in ``contact`` [B] and returns the arenas that diverged, in order."""
+        if self._pool is None or len(live_idx) < 2:
+            return self._step_arenas(live_idx, contact)
+        shares = [list(c) for c in np.array_split(live_idx, min(self.threads, len(live_idx)))]
+        others = [self._pool.submit(self._step_arenas, c, contact) for c in shares[1:]]
+        diverged = self._step_arenas(shares[0], contact)
+        for f in others:
+            diverged += f.result()
+        return diverged
+
+    def _step_arenas(self, arenas: Sequence[int], contact: np.ndarray) -> list[int]:
         model, half_dt = self.model, 0.5 * self.sim.physics_timestep
         diverged = []
-        for b in live_idx:
+        for b in arenas:
+            b = int(b)
             d = self.datas[b]
             t0 = d.time
             if t0 == 0.0:  # first step of an episode: count MuJoCo's warnings
@@ -327,6 +346,12 @@ class Quadrotors:
             elif d.ncon and not contact[b]:
                 contact[b] = self._pursuer_contact(b)
         return diverged
+
+    def close(self) -> None:
+        """Stop the physics threads (if any); the object steps on one thread afterwards."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool, self.threads = None, 1
 
     def _record_errors(self, active: np.ndarray, z: np.ndarray, p1: np.ndarray,
                        goal: np.ndarray) -> None:

@@ -121,3 +121,55 @@ def test_records_do_not_depend_on_batch_size_or_workers():
     summaries = [evaluate_3d(task, policy, episodes=5, seed=2, sensors="rtk", workers=w, batch=b)
                  for w in (1, 2) for b in (1, 4)]
     assert all(s == summaries[0] for s in summaries)
+
+
+def test_physics_threads_fly_the_same_episodes_bit_for_bit():
+    """The arenas' physics steps shared by 1, 2 or 3 threads (more than the arenas of a batch
+    at the end): the same records, and the same true states after every policy step."""
+    task = TaskConfig(relative_speed=0.8, max_steps=12)
+    policy = pure_pursuit_policy(task)
+    ids = list(range(5))
+    records = [run_episodes_3d_ids(task, policy, ids, seed=4, batch=b, threads=t)
+               for b, t in ((4, 1), (4, 2), (2, 3))]
+    assert records[1] == records[0] and records[2] == records[0]
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-1, 1, (8, 3, task.n_pursuers))
+    runs = []
+    for threads in (1, 2):
+        env = Pursuit3D(task, seed=[7, 8, 9], num_envs=3, threads=threads)
+        env.reset()
+        runs.append([env.step(a)[0].copy() for a in actions] + [env.true_states()])
+        env.close()
+    for one, two in zip(*runs, strict=True):
+        assert np.array_equal(one, two)
+
+
+def test_threads_must_be_a_positive_int():
+    with pytest.raises(ValueError, match="threads=0 is not allowed"):
+        Pursuit3D(TASK, threads=0)
+    with pytest.raises(ValueError, match="threads=0 is not allowed"):
+        evaluate_3d(TASK, pure_pursuit_policy(TASK), episodes=1, threads=0)
+
+
+def test_a_long_evaluation_prints_its_estimate_first(monkeypatch, capsys):
+    """Above ESTIMATE_ABOVE_S of modelled time, with progress on, one line names the episodes,
+    the team and the processes before the first episode; without progress nothing."""
+    import mamtp_mj.evaluation.eval3d as eval3d
+
+    task = TaskConfig(relative_speed=0.8, max_steps=3)
+    monkeypatch.setattr(eval3d, "ESTIMATE_ABOVE_S", 0.0)
+    eval3d.evaluate_3d(task, pure_pursuit_policy(task), episodes=2, workers=1, progress=False)
+    assert "about" not in capsys.readouterr().err
+    eval3d.evaluate_3d(task, pure_pursuit_policy(task), episodes=2, workers=1, progress=True)
+    first = capsys.readouterr().err.splitlines()[0]
+    assert first.startswith("eval 3d: 2 episodes of 3 v 3 on 1 process, about ")
+
+
+def test_the_estimate_model_is_the_measured_rates_and_a_power_law_between():
+    from mamtp_mj.evaluation import eval3d
+
+    assert eval3d.episodes_per_s(3) == pytest.approx(eval3d.EPISODES_PER_S_3V3)
+    assert eval3d.episodes_per_s(9) == pytest.approx(eval3d.EPISODES_PER_S_9V9)
+    assert eval3d.episodes_per_s(9) < eval3d.episodes_per_s(6) < eval3d.episodes_per_s(3)
+    task = TaskConfig()
+    assert eval3d.estimate_s(task, 36, 2) == pytest.approx(36 / eval3d.EPISODES_PER_S_3V3 / 2)

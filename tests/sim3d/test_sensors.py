@@ -569,6 +569,10 @@ def test_bench_mujoco_reports_finite_figures():
         assert math.isfinite(out[key]) and out[key] > 0, key  # fmt: skip
     assert out["physics_timestep"] == 0.002 and out["imu_rate_hz"] == 500.0
     assert out["physics_steps_per_s_3v3"] * 0.002 == pytest.approx(out["mujoco_rtf_3v3"])
+    for team in ("3v3", "9v9"):
+        best = out[f"eval3d_best_batch_{team}"]
+        assert out[f"eval3d_physics_fraction_{team}"] == out[f"eval3d_physics_fraction_{team}_b{best}"]
+        assert 0 < out[f"eval3d_physics_fraction_{team}_threads2"] and out[f"eval3d_episodes_per_s_{team}"] > 0
     with pytest.raises(ValueError, match="seconds"):
         bench_mujoco(seconds=0)
     with pytest.raises(ValueError, match="allowed"):
