@@ -24,13 +24,16 @@ collective thrust (altitude), then yaw torque, scaled down to what the rotors ha
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -233,15 +236,39 @@ def cache_dir() -> Path:
     return Path(root) / "casadi"
 
 
-def compile_function(f: ca.Function, flags: tuple[str, ...] = ("-O3",)) -> ca.Function:
-    """Generate C for ``f``, compile it with the system C compiler (cached by a hash of the
-    source) and load it as a CasADi external; on any failure warn and return ``f`` itself."""
+def _rows_wrapper(f: ca.Function) -> str:
+    """C of ``<name>_rows(n, rows, x, cmd, out0, out1)``: ``f`` on the rows ``rows[0..n)`` (all
+    rows 0..n when NULL) of row-major arrays of its two inputs and two outputs, the very
+    generated function called once per row (the same arithmetic as CasADi's map)."""
+    name = f.name()
+    sizes = [f.size1_in(0), f.size1_in(1), f.size1_out(0), f.size1_out(1)]
+    return f"""
+CASADI_SYMBOL_EXPORT void {name}_rows(int n, const int* rows, const casadi_real* x,
+    const casadi_real* cmd, casadi_real* out0, casadi_real* out1) {{
+  const casadi_real* arg[{max(2, f.sz_arg())}];
+  casadi_real* res[{max(2, f.sz_res())}];
+  casadi_int iw[{f.sz_iw() + 1}];
+  casadi_real w[{f.sz_w() + 1}];
+  for (int k = 0; k < n; ++k) {{
+    int i = rows ? rows[k] : k;
+    arg[0] = x + {sizes[0]} * i; arg[1] = cmd + {sizes[1]} * i;
+    res[0] = out0 + {sizes[2]} * i; res[1] = out1 + {sizes[3]} * i;
+    {name}(arg, res, iw, w, 0);
+  }}
+}}
+"""
+
+
+def compiled_library(f: ca.Function, flags: tuple[str, ...] = ("-O3",)) -> Path | None:
+    """Generate C for ``f`` (plus its rows wrapper, :func:`_rows_wrapper`), compile it with the
+    system C compiler (cached by a hash of the source) and return the shared library; on any
+    failure warn and return None."""
     with tempfile.TemporaryDirectory() as tmp:
         c_name = f"{f.name()}.c"
         cg = ca.CodeGenerator(c_name, {"with_header": False})
         cg.add(f)
         cg.generate(tmp + os.sep)
-        source = Path(tmp, c_name).read_text()
+        source = Path(tmp, c_name).read_text() + _rows_wrapper(f)
     digest = hashlib.sha256((source + " ".join(flags)).encode()).hexdigest()[:16]
     out = cache_dir()
     lib = out / f"{f.name()}_{digest}.so"
@@ -259,8 +286,36 @@ def compile_function(f: ca.Function, flags: tuple[str, ...] = ("-O3",)) -> ca.Fu
         except (OSError, subprocess.SubprocessError) as exc:
             warnings.warn(f"controller not compiled ({exc}); using CasADi's virtual machine",
                           stacklevel=2)
-            return f
-    return ca.external(f.name(), str(lib))
+            return None
+    return lib
+
+
+def compile_function(f: ca.Function, flags: tuple[str, ...] = ("-O3",)) -> ca.Function:
+    """``f`` compiled to C and loaded as a CasADi external (:func:`compiled_library`); ``f``
+    itself when it cannot be compiled."""
+    lib = compiled_library(f, flags)
+    return f if lib is None else ca.external(f.name(), str(lib))
+
+
+def rows_function(f: ca.Function, lib: Path) -> Callable[..., None]:
+    """The rows wrapper of ``f`` in its compiled library ``lib`` as a ctypes function ``(n,
+    rows, x, cmd, out0, out1)`` taking numpy arrays (``rows`` int32, or None for all)."""
+    fn = getattr(ctypes.CDLL(str(lib)), f"{f.name()}_rows")
+    array = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+    rows = np.ctypeslib.ndpointer(dtype=np.int32, flags="C_CONTIGUOUS")
+    fn.argtypes = [ctypes.c_int, _optional(rows), array, array, array, array]
+    fn.restype = None
+    return fn
+
+
+def _optional(pointer: Any) -> type:
+    """A ctypes argument type that also takes None (NULL)."""
+    class Optional(pointer):  # type: ignore[misc, valid-type]
+        @classmethod
+        def from_param(cls, obj: Any) -> Any:
+            return None if obj is None else pointer.from_param(obj)
+
+    return Optional
 
 
 @dataclass
@@ -292,7 +347,10 @@ class TrackingController:
         if not self.dt > 0:
             raise ValueError(f"controller dt={dt!r} is not allowed: must be > 0 s")
         self.function = control_function(params, self.gains, self.dt)
-        self.kernel = compile_function(self.function) if compiled else self.function
+        lib = compiled_library(self.function) if compiled else None
+        self.kernel = self.function if lib is None else ca.external(self.function.name(), str(lib))
+        # the compiled function over chosen rows (the same arithmetic as the CasADi map)
+        self._rows_fn = None if lib is None else rows_function(self.function, lib)
         self._batch: _Batch | None = None
         self._hover = hover_thrusts(params)
         self._ref_valid = False
@@ -338,7 +396,7 @@ class TrackingController:
     def thrusts(self, state: np.ndarray, vel_xy_sp: np.ndarray, yaw_sp: np.ndarray,
                 yaw_rate_ff: np.ndarray, alt_sp: np.ndarray | float,
                 acc_xy_ff: np.ndarray | None = None,
-                path_vel_xy: np.ndarray | None = None) -> np.ndarray:
+                path_vel_xy: np.ndarray | None = None, rows: np.ndarray | None = None) -> np.ndarray:
         """Rotor thrusts [N, 4] (N, actuator order thrust0..3) for N quads.
 
         ``state`` [N, 13]; ``vel_xy_sp`` [N, 2] m/s world; ``yaw_sp`` [N] rad; ``yaw_rate_ff``
@@ -346,7 +404,9 @@ class TrackingController:
         times v_sp turned by 90 degrees, the acceleration of a velocity that turns with the
         heading); ``path_vel_xy`` [N, 2] m/s, the velocity integrated into the horizontal
         reference (default ``vel_xy_sp``; the command chain passes the 2D model's velocity,
-        see :func:`policy_setpoints`). The returned array is reused by the next call.
+        see :func:`policy_setpoints`); ``rows``: the quads to compute (indices; default all), the
+        others' thrusts and memory left as they were (a compiled controller; the virtual
+        machine computes every row). The returned array is reused by the next call.
         """
         state = _check_state(state)
         n = state.shape[0]
@@ -368,10 +428,23 @@ class TrackingController:
         else:
             c[:, 5:7] = 0.0
         c[:, 9:11] = vel_xy_sp if path_vel_xy is None else path_vel_xy
-        b.eval()
-        c[:, 7:9] = b.ref[:, 0:2]
-        c[:, 11:15] = b.ref[:, 2:6]
+        if self._rows_fn is None or rows is None:
+            self._eval(b)
+            c[:, 7:9] = b.ref[:, 0:2]
+            c[:, 11:15] = b.ref[:, 2:6]
+        else:
+            rows = np.ascontiguousarray(rows, dtype=np.int32)
+            self._rows_fn(len(rows), rows, b.state, b.cmd, b.thrust, b.ref)
+            c[rows, 7:9] = b.ref[rows, 0:2]
+            c[rows, 11:15] = b.ref[rows, 2:6]
         return b.thrust
+
+    def _eval(self, b: _Batch) -> None:
+        """Every row: the rows wrapper when compiled, else CasADi's map (bit for bit the same)."""
+        if self._rows_fn is None:
+            b.eval()
+        else:
+            self._rows_fn(b.n, None, b.state, b.cmd, b.thrust, b.ref)
 
     def thrusts_packed(self, state: np.ndarray, cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lowest-overhead call: ``state`` [N, 13] and ``cmd`` [N, 15] (layout in the module
@@ -380,7 +453,7 @@ class TrackingController:
         b = self._ensure(state.shape[0])
         b.state[:] = state
         b.cmd[:] = cmd
-        b.eval()
+        self._eval(b)
         return b.thrust, b.ref
 
 
@@ -397,7 +470,7 @@ def interpolate_heading(h_prev: np.ndarray, h_next: np.ndarray, frac: np.ndarray
     """Yaw set-point and its rate inside a policy step: the heading turns at a constant rate
     from ``h_prev`` to ``h_next`` (rad, the shorter way) over ``step_dt`` s; ``frac`` in [0, 1]
     is the elapsed fraction. Returns (yaw_sp rad, yaw_rate_ff rad/s)."""
-    delta = np.remainder(np.asarray(h_next) - h_prev + np.pi, 2 * np.pi) - np.pi
+    delta = heading_change(h_prev, h_next)
     return h_prev + delta * np.clip(frac, 0.0, 1.0), delta / step_dt
 
 
@@ -413,9 +486,25 @@ def policy_setpoints(h_prev: np.ndarray, h_next: np.ndarray, vel_2d: np.ndarray,
     turned by (frac - 1/2) times that change, so it turns smoothly at the yaw rate and its mean
     over the step points along the 2D chord (no drift of the path, no steps in the attitude).
     """
-    yaw_sp, rate = interpolate_heading(h_prev, h_next, frac, step_dt)
-    turn = (np.clip(frac, 0.0, 1.0) - 0.5) * rate * step_dt
+    delta = heading_change(h_prev, h_next)
+    return turned_setpoints(h_prev, delta, delta / step_dt, vel_2d, frac, step_dt)
+
+
+def heading_change(h_prev: np.ndarray, h_next: np.ndarray) -> np.ndarray:
+    """The heading change of a policy step, the shorter way, rad in [-pi, pi)."""
+    return np.remainder(np.asarray(h_next) - h_prev + np.pi, 2 * np.pi) - np.pi
+
+
+def turned_setpoints(h_prev: np.ndarray, delta: np.ndarray, rate: np.ndarray, vel_2d: np.ndarray,
+                     frac: np.ndarray | float, step_dt: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`policy_setpoints` from the step's heading change ``delta`` (rad) and its rate
+    ``delta / step_dt`` (rad/s), which stay the same over a step (a caller computes them once)."""
+    f = min(max(frac, 0.0), 1.0) if isinstance(frac, float) else np.clip(frac, 0.0, 1.0)
+    turn = (f - 0.5) * rate * step_dt
     c, s = np.cos(turn), np.sin(turn)
     v = np.asarray(vel_2d, dtype=np.float64)
-    vel = np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
-    return vel, yaw_sp, rate
+    vel = np.empty(v.shape)
+    vel[..., 0] = c * v[..., 0] - s * v[..., 1]
+    vel[..., 1] = s * v[..., 0] + c * v[..., 1]
+    return vel, h_prev + delta * f, rate

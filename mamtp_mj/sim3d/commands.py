@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from mamtp.controllers.tracking import policy_setpoints
+from mamtp.controllers.tracking import heading_change, turned_setpoints
 
 from mamtp_mj.rules.motion import wrap_angle
 from mamtp_mj.task import TaskConfig
@@ -61,7 +61,7 @@ class CommandChain:
         self._turn_lp[sel] = 0.0
         self._e_dir[sel] = 0.0
         self._has_dir[sel] = False
-        self._step: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._step: tuple[np.ndarray, ...] | None = None
 
     def begin_step(self, head0: np.ndarray, head1: np.ndarray, v_p: np.ndarray,
                    v_e: np.ndarray) -> None:
@@ -81,7 +81,9 @@ class CommandChain:
         self._has_dir[:] = True
         rate = np.concatenate([rate_p, rate_e], axis=1)
         self._turn_lp = self._ff_keep * self._turn_lp + (1.0 - self._ff_keep) * rate
-        self._step = (head0.reshape(-1), head1.reshape(-1), v_p.reshape(-1, 2), v_e)
+        head0 = head0.reshape(-1)
+        delta = heading_change(head0, head1.reshape(-1))  # the same at every tick of the step
+        self._step = (head0, delta, delta / dt, v_p.reshape(-1, 2), v_e)
 
     def setpoints(self, frac: float, est_xy: np.ndarray, est_vel_xy: np.ndarray,
                   evader_yaw: np.ndarray) -> Setpoints:
@@ -89,9 +91,9 @@ class CommandChain:
         velocities [N, 2] and the evaders' estimated yaw [m] (they hold it); over B
         environments [B x N, 2] and [B x m], environment after environment."""
         assert self._step is not None, "begin_step() first"
-        head0, head1, v_p, v_e = self._step
+        head0, delta, rate, v_p, v_e = self._step
         b, n = self.num_envs, self.n
-        vel_sp, yaw_sp, yaw_rate = policy_setpoints(head0, head1, v_p, frac, self.task.dt)
+        vel_sp, yaw_sp, yaw_rate = turned_setpoints(head0, delta, rate, v_p, frac, self.task.dt)
         wanted = np.concatenate([vel_sp.reshape(b, n, 2), v_e], axis=1).reshape(-1, 2)
         vel = self.brake_at_border(est_xy, est_vel_xy, wanted)
         turn = self._turn_lp.reshape(-1)

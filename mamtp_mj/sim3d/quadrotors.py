@@ -132,6 +132,7 @@ class Quadrotors:
         self._act_views = [d.act for d in self.datas]
         self._ctrl_cols = self.scene.actuator_idx.reshape(-1)
         self._ctrl_all = np.zeros((nb, self.model.nu))
+        self._quad_rows = np.arange(nb * self.scene.n_quads).reshape(nb, -1)
         self.commands = CommandChain(self.task, sim.border_brake, sim.border_lag,
                                      sim.turn_ff_tau, sim.evader_ff_tau, nb)
 
@@ -301,18 +302,20 @@ class Quadrotors:
         return contact, crashed
 
     def _control(self, k: int, vel_path: np.ndarray, live_idx: list[int]) -> None:
-        """The controller's thrusts at physics step ``k``, written to the live arenas."""
+        """The controller's thrusts at physics step ``k`` (for the live arenas: their next
+        physics steps apply them)."""
         nb, n, nav = self.num_envs, self.n, self.navigator
         frac = (k + 0.5 * self.sim.control_every) / self.physics_per_step
         est = nav.state
         yaw_e = nav.yaw.reshape(nb, -1)[:, n:]
         sp = self.commands.setpoints(frac, est[:, :2], est[:, 7:9], yaw_e)
+        rows = None  # every quad, or only those of the live arenas (the others stand still)
+        if len(live_idx) < nb:
+            rows = self._quad_rows[live_idx].reshape(-1)
         thrust = self.controller.thrusts(est, sp.vel_xy, sp.yaw, sp.yaw_rate, self.task.altitude,
-                                         acc_xy_ff=sp.acc_xy_ff, path_vel_xy=vel_path)
-        ctrl = self._ctrl_all
-        ctrl[:, self._ctrl_cols] = thrust.reshape(nb, -1)
-        for b in live_idx:
-            self._ctrl_views[b][:] = ctrl[b]
+                                         acc_xy_ff=sp.acc_xy_ff, path_vel_xy=vel_path, rows=rows)
+        # written to each live arena's MjData just before its physics step (_step_arenas)
+        self._ctrl_all[:, self._ctrl_cols] = thrust.reshape(nb, -1)
 
     def _physics_step(self, live_idx: list[int], contact: np.ndarray) -> list[int]:
         """One ``mj_step`` of every live arena (on ``threads`` threads, each a contiguous share
@@ -329,10 +332,12 @@ class Quadrotors:
 
     def _step_arenas(self, arenas: Sequence[int], contact: np.ndarray) -> list[int]:
         model, half_dt = self.model, 0.5 * self.sim.physics_timestep
+        ctrl, ctrl_views = self._ctrl_all, self._ctrl_views
         diverged = []
         for b in arenas:
             b = int(b)
             d = self.datas[b]
+            ctrl_views[b][:] = ctrl[b]  # the last control tick's thrusts
             t0 = d.time
             if t0 == 0.0:  # first step of an episode: count MuJoCo's warnings
                 w0 = self._warning_count(b)

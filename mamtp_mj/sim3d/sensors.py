@@ -593,12 +593,14 @@ class TruthReader:
         return TrueState(qpos[:, 0:3], qpos[:, 3:7], qvel[:, 0:3], omega, sf, imu)
 
 
-    def read_many(self, datas: Any) -> TrueState:
+    def read_many(self, datas: Any) -> TrueState | ArenasTruth:
         """The true state of B arenas (a :class:`ArenaViews` of their ``MjData``) as one
         TrueState of B x N rows, environment after environment; each row's values are those
         :meth:`read` gives for its own ``MjData``."""
         if not isinstance(datas, ArenaViews):
             datas = ArenaViews(self, datas)
+        if datas.imu_idx is not None:
+            return ArenasTruth(datas)
         qpos = np.concatenate(datas.qpos)[datas.qpos_idx]
         qvel = np.concatenate(datas.qvel)[datas.qvel_idx]
         imu = None
@@ -611,6 +613,41 @@ class TruthReader:
             acc = np.concatenate(datas.qacc)[datas.qvel_idx[:, :3]] - self.gravity
             sf = np.einsum("nji,nj->ni", rot, acc)
         return TrueState(qpos[:, 0:3], qpos[:, 3:7], qvel[:, 0:3], omega, sf, imu)
+
+
+class ArenasTruth:
+    """The :class:`TrueState` of B arenas (an :class:`ArenaViews`) with MuJoCo's IMU sensors:
+    the IMU rows read at once, the positions, attitudes and velocities on first use (most
+    physics steps need only the IMU: the RTK fixes come at 10 Hz). Read it before the next
+    physics step: a later first use would read the later state."""
+
+    __slots__ = ("_views", "imu", "omega", "specific_force", "_qpos", "_qvel")
+
+    def __init__(self, views: ArenaViews) -> None:
+        self._views = views
+        self.imu = np.concatenate(views.sensordata)[views.imu_idx]
+        self.omega, self.specific_force = self.imu[:, 0:3], self.imu[:, 3:6]
+        self._qpos: np.ndarray | None = None
+        self._qvel: np.ndarray | None = None
+
+    def _positions(self) -> np.ndarray:
+        if self._qpos is None:
+            self._qpos = np.concatenate(self._views.qpos)[self._views.qpos_idx]
+        return self._qpos
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self._positions()[:, 0:3]
+
+    @property
+    def quat(self) -> np.ndarray:
+        return self._positions()[:, 3:7]
+
+    @property
+    def vel(self) -> np.ndarray:
+        if self._qvel is None:
+            self._qvel = np.concatenate(self._views.qvel)[self._views.qvel_idx]
+        return self._qvel[:, 0:3]
 
 
 class ArenaViews:

@@ -191,6 +191,35 @@ def test_compiled_equals_virtual_machine_and_batch_equals_single(params, ctrl):
     assert np.all((batched >= params.thrust_min) & (batched <= params.thrust_max))
 
 
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**16), subset=st.lists(st.integers(0, 5), min_size=1, max_size=6,
+                                                   unique=True))
+def test_rows_compute_those_quads_bit_for_bit_and_leave_the_others(params, seed, subset):
+    """A compiled controller's ``rows``: those quads' thrusts and memory are bit for bit those
+    of a call over every quad (itself bit for bit CasADi's map), the others' are untouched."""
+    rng = np.random.default_rng(seed)
+    n = 6
+    state = np.tile(hover_state((0, 0, 1.5)), (n, 1))
+    state[:, 0:3] += rng.normal(0, 0.1, (n, 3))
+    state[:, 7:13] = rng.normal(0, 1.0, (n, 6))
+    vel, yaw, rate = rng.normal(size=(n, 2)), rng.uniform(-3, 3, n), rng.normal(size=n)
+    full, part, mapped = (TrackingController(params) for _ in range(3))
+    for c in (full, part, mapped):
+        c.reset(state)
+    mapped._rows_fn = None  # CasADi's own map over every quad
+    want = full.thrusts(state, vel, yaw, rate, 1.5).copy()
+    assert np.array_equal(mapped.thrusts(state, vel, yaw, rate, 1.5), want)
+    assert np.array_equal(mapped.reference, full.reference)
+    before_ref, before_motor = part.reference, part.motor_estimate
+    got = part.thrusts(state, vel, yaw, rate, 1.5, rows=np.array(subset)).copy()
+    others = np.setdiff1d(np.arange(n), subset)
+    assert np.array_equal(got[subset], want[subset])
+    assert np.array_equal(part.reference[subset], full.reference[subset])
+    assert np.array_equal(part.motor_estimate[subset], full.motor_estimate[subset])
+    assert np.array_equal(part.reference[others], before_ref[others])
+    assert np.array_equal(part.motor_estimate[others], before_motor[others])
+
+
 def test_reference_integrates_the_path_velocity(params):
     c = TrackingController(params)
     s = hover_state((1.0, 2.0, 1.5))[None]

@@ -572,7 +572,8 @@ def test_bench_mujoco_reports_finite_figures():
     for team in ("3v3", "9v9"):
         best = out[f"eval3d_best_batch_{team}"]
         assert out[f"eval3d_physics_fraction_{team}"] == out[f"eval3d_physics_fraction_{team}_b{best}"]
-        assert 0 < out[f"eval3d_physics_fraction_{team}_threads2"] and out[f"eval3d_episodes_per_s_{team}"] > 0
+        assert out[f"eval3d_physics_fraction_{team}_threads2"] > 0
+        assert out[f"eval3d_episodes_per_s_{team}"] > 0
     with pytest.raises(ValueError, match="seconds"):
         bench_mujoco(seconds=0)
     with pytest.raises(ValueError, match="allowed"):

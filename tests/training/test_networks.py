@@ -6,7 +6,6 @@ import numpy as np
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from mamtp.training.evaluate import actor_policy
 from mamtp.training.networks import StackedMLP
 
