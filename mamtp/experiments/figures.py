@@ -1,14 +1,17 @@
 """A figure from a sweep folder's results: ``figN.json`` (the data), ``figN.md`` (the tables) and
 ``figN.png`` (the paper's layout: a success panel and a steps panel, and for Fig. 10 each
-pursuer's return; error bars or bands = std over seeds; 2D solid, MuJoCo dashed).
+pursuer's return; error bars or bands = the seeds' 95 % t interval, behind them for the rates
+the pooled episodes' 95 % Wilson interval; 2D solid, MuJoCo dashed).
 
 ``figN.json``: ``figure``, ``profile``, ``seeds``, ``commit``, ``x`` (``field`` and ``values``;
-``episode`` for the curves over training) and ``series``, a list of ``{name, sim, <metric>:
-{mean, std}}`` with ``mean`` and ``std`` lists aligned with ``x`` (None where nothing was
-measured; for ``return_per_pursuer`` each item is a list over the pursuers). Learned points
-are the final policies (``policy.pt``); the curves of Fig. 10 and 11 are the training's own
-evaluations in 2D (``metrics.csv``) and its snapshots in MuJoCo. The scripted baselines are
-evaluated once per cell: their std is 0.
+``episode`` for the curves over training), ``series``, a list of ``{name, sim, n_episodes,
+<metric>: {mean, std, ci95, n_seeds[, wilson95]}}`` with lists aligned with ``x`` (None where
+nothing was measured; :mod:`mamtp.experiments.stats`), ``dao_engaged_fraction`` (per DAO cell,
+:mod:`mamtp.experiments.dao`), ``verdicts`` (:mod:`mamtp.experiments.verdicts`) and, for a
+re-evaluation, ``reevaluation`` and ``gap_3d_2d``. Learned points are the final policies
+(``policy.pt``); the curves of Fig. 10 and 11 are the training's own evaluations in 2D
+(``metrics.csv``) and its snapshots in MuJoCo. The scripted baselines are evaluated once per
+cell: their std is 0.
 """
 
 from __future__ import annotations
@@ -17,15 +20,18 @@ import csv
 import json
 import math
 import tomllib
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mamtp.experiments.dao import cell_fractions
 from mamtp.experiments.spec import Figure
+from mamtp.experiments.stats import RATES, list_stats, point_stats
+from mamtp.experiments.verdicts import at, compare, is_rate
 from mamtp.sweep.records import latest, read_rows
 from mamtp_mj.files import save_figure, write_text_atomic
 
-METRICS = ("success_rate", "mean_steps_success", "collision_rate")
+METRICS = ("success_rate", "mean_steps_success", "collision_rate", "timeout_rate")
 RETURN = "return_per_pursuer"
 BASELINES = ("pursuit", "pn")
 SIM_NAMES = {"2d": "2D model", "3d": "MuJoCo"}
@@ -33,6 +39,15 @@ COLORS = {"policy1": "tab:blue", "policy2": "tab:orange", "policy3": "tab:green"
           "policy3-sample": "tab:olive", "policy3-no": "tab:brown", "policy1-dao": "tab:cyan",
           "policy3-dao": "tab:red", "matd3": "tab:blue", "dao-matd3": "tab:red",
           "pursuit": "tab:gray", "pn": "black", "mamtp": "tab:purple", "ppo": "tab:pink"}
+# the sweep series a curve figure (Fig. 10, 11) draws, under its name there: its own sweep's
+# (fig10_11) and the paper profile's (paper_3v3_v1.0: POLICY3 with MATD3 and with DAO-MATD3)
+CURVE_SERIES = {"matd3": "matd3", "dao-matd3": "dao-matd3", "mamtp": "mamtp",
+                "policy3": "matd3", "policy3-dao": "dao-matd3"}
+# the pairs the verdict rule is applied to, where a figure has both (first: the claimed better)
+VERDICT_PAIRS = (("dao-matd3", "matd3"), ("policy3-dao", "policy3"), ("policy1-dao", "policy1"),
+                 ("policy3", "policy1"), ("policy3", "policy2"), ("mamtp", "policy3"))
+VERDICT_METRICS = ("success_rate", "mean_steps_success")
+CALLS = {1: ">", -1: "<", 0: "~", None: "?"}
 PANELS = {"success_rate": "success rate (fraction of episodes)",
           "mean_steps_success": "mean steps of successful episodes\n(policy steps of 0.1 s)",
           "collision_rate": "collision rate (fraction of episodes)",
@@ -40,19 +55,6 @@ PANELS = {"success_rate": "success rate (fraction of episodes)",
 
 
 # ---- the data ----
-def _mean_std(values: Iterable[Any]) -> tuple[Any, Any]:
-    """Mean and population std of the finite values (None for none); elementwise for lists."""
-    vals = [v for v in values if v is not None]
-    if vals and isinstance(vals[0], list):
-        pairs = [_mean_std(col) for col in zip(*vals, strict=False)]
-        return [p[0] for p in pairs], [p[1] for p in pairs]
-    vals = [float(v) for v in vals if math.isfinite(float(v))]
-    if not vals:
-        return None, None
-    mean = sum(vals) / len(vals)
-    return round(mean, 6), round(math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals)), 6)
-
-
 def _metrics(figure: Figure) -> tuple[str, ...]:
     return (*METRICS, RETURN) if figure.returns else METRICS
 
@@ -63,12 +65,31 @@ def _value(report: dict[str, Any] | None, metric: str) -> Any:
     return report.get("per_pursuer_return" if metric == RETURN else metric)
 
 
-def _entry(name: str, sim: str, figure: Figure, points: Sequence[Sequence[dict | None]]) -> dict:
-    """A series entry: per metric, the mean and std over each x's reports."""
+def _stats(reports: Sequence[dict | None], metric: str, once: bool) -> dict[str, Any]:
+    """One point's statistics of ``metric`` over its reports (one per seed; ``once``: a
+    baseline's one report), :mod:`mamtp.experiments.stats`."""
+    values = [_value(r, metric) for r in reports]
+    if metric == RETURN:
+        return list_stats(values, once)
+    return point_stats(values, [r.get("episodes") if r else None for r in reports],
+                       rate=metric in RATES, once=once)
+
+
+def _entry(name: str, sim: str, figure: Figure, points: Sequence[Sequence[dict | None]],
+           once: bool = False, source: str | None = None) -> dict:
+    """A series entry: per metric and x the statistics over that x's reports (lists aligned
+    with x), and the episodes each seed's report (and all of them) counted."""
     entry: dict[str, Any] = {"name": name, "sim": sim}
+    if source is not None and source != name:
+        entry["source"] = source  # the sweep series it is drawn from
+    per_seed = [[int(r["episodes"]) if r and r.get("episodes") is not None else None
+                 for r in reports] for reports in points]
+    entry["n_episodes"] = {"per_seed": per_seed,
+                           "total": [sum(e for e in eps if e is not None) for eps in per_seed]}
     for metric in _metrics(figure):
-        stats = [_mean_std(_value(r, metric) for r in reports) for reports in points]
-        entry[metric] = {"mean": [s[0] for s in stats], "std": [s[1] for s in stats]}
+        stats = [_stats(reports, metric, once) for reports in points]
+        entry[metric] = {key: [s[key] for s in stats] for key in stats[0]} if stats else {
+            "mean": [], "std": [], "ci95": [], "n_seeds": []}
     return entry
 
 
@@ -128,7 +149,7 @@ def _grid_series(figure: Figure, res: Results, xs: list[Any]) -> list[dict[str, 
             points = [[r["baselines"][name].get(sim) for r in rows
                        if res.x_of(r["cell"], figure.x_field) == x] for x in xs]
             if any(points):
-                out.append(_entry(name, sim, figure, points))
+                out.append(_entry(name, sim, figure, points, once=True))
     return out
 
 
@@ -136,70 +157,209 @@ def _curve_reports(res: Results, row: dict[str, Any], sim: str) -> dict[int, dic
     """A run's evaluations over training, by nominal episode: an evaluation falls due at every
     multiple of ``eval_every`` but lands a few episodes later (environments finish together),
     so each is filed under the multiple it fell due at (the later one of a run, if two do)."""
+    train = res.cells[row["cell"]].get("train", {})
     if sim == "2d":
         reports = _metrics_csv(res.folder / "runs" / row["cell"] / f"seed{row['seed']}" / "metrics.csv")
+        for report in reports.values():  # the training's evaluations: eval_episodes each
+            report.setdefault("episodes", train.get("eval_episodes"))
     else:
         reports = {int(ep): sims[sim] for ep, sims in row.get("snapshots", {}).items() if sim in sims}
-    step = int(res.cells[row["cell"]].get("train", {}).get("eval_every") or 1)
+    step = int(train.get("eval_every") or 1)
     return {ep // step * step: reports[ep] for ep in sorted(reports)}
 
 
 def _curve_series(figure: Figure, res: Results) -> tuple[list[int], list[dict[str, Any]]]:
     sims = ["2d", *(s for s in res.settings.get("snapshots", []) if s != "2d")]
+    drawn = {name: CURVE_SERIES[name] for name in res.series if name in CURVE_SERIES}
     curves = {(name, sim): [_curve_reports(res, r, sim) for r in res.rows_of(name)]
-              for name in res.series for sim in sims}
+              for name in drawn for sim in sims}
     xs = sorted({ep for runs in curves.values() for run in runs for ep in run})
-    out = [_entry(name, sim, figure, [[run.get(x) for run in runs] for x in xs])
-           for (name, sim), runs in curves.items()]
+    out = [_entry(drawn[name], sim, figure, [[run.get(x) for run in runs] for x in xs],
+                  source=name) for (name, sim), runs in curves.items()]
     for name in BASELINES:  # flat lines: evaluated once, on the sweep's episodes
         reports = [r["baselines"][name] for r in res.baseline_rows(name)]
         for sim in res.settings.get("evaluate", ["2d"]):
             if any(sim in rep for rep in reports):
-                out.append(_entry(name, sim, figure, [[rep.get(sim) for rep in reports]] * len(xs)))
+                out.append(_entry(name, sim, figure, [[rep.get(sim) for rep in reports]] * len(xs),
+                                  once=True))
     return xs, out
 
 
+def _verdicts(figure: Figure, series: list[dict[str, Any]], n_x: int) -> list[dict[str, Any]]:
+    """The verdict rule (:mod:`mamtp.experiments.verdicts`) on each pair of
+    :data:`VERDICT_PAIRS` present, per sim and metric of :data:`VERDICT_METRICS`: a call per x,
+    ``>`` / ``<`` (the first higher / lower), ``~`` (not called) or ``?`` (not enough data)."""
+    by = {(s["name"], s["sim"]): s for s in series}
+    out = []
+    for a, b in VERDICT_PAIRS:
+        for sim in ("2d", "3d"):
+            if (a, sim) not in by or (b, sim) not in by:
+                continue
+            for metric in VERDICT_METRICS:
+                calls = [compare(at(by[a, sim], metric, k), at(by[b, sim], metric, k),
+                                 is_rate(metric)) for k in range(n_x)]
+                out.append({"a": a, "b": b, "sim": sim, "metric": metric,
+                            "calls": [CALLS[c] for c in calls]})
+    return out
+
+
 def figure_data(figure: Figure, res: Results, meta: dict[str, Any]) -> dict[str, Any]:
-    """The figure's JSON object from a sweep folder's results (``meta``: profile, commit)."""
+    """The figure's JSON object from a sweep folder's results (``meta``: profile, commit, and
+    for a re-evaluation its record)."""
     if figure.curves:
         xs, series = _curve_series(figure, res)
     else:
         xs = sorted({res.x_of(c, figure.x_field) for c in res.cells})
         series = _grid_series(figure, res, xs)
-    return {"figure": figure.name, "profile": meta.get("profile"),
+    data = {"figure": figure.name, "profile": meta.get("profile"),
             "seeds": sorted({r["seed"] for r in res.rows}), "commit": meta.get("commit"),
-            "x": {"field": figure.x_field, "values": xs}, "series": series}
+            "x": {"field": figure.x_field, "values": xs}, "series": series,
+            "dao_engaged_fraction": cell_fractions(res.folder, res.cells, res.rows),
+            "verdicts": _verdicts(figure, series, len(xs))}
+    for key in ("geometry", "reevaluation"):
+        if meta.get(key) is not None:
+            data[key] = meta[key]
+    if meta.get("reevaluation") is not None:
+        data["gap_3d_2d"] = gaps(series, len(xs))
+    return data
+
+
+def gaps(series: list[dict[str, Any]], n_x: int) -> list[dict[str, Any]]:
+    """Per series with both sims and metric of :data:`VERDICT_METRICS`: the mean in MuJoCo minus
+    the mean in 2D at each x (None where either is missing)."""
+    by = {(s["name"], s["sim"]): s for s in series}
+    out = []
+    for name in dict.fromkeys(s["name"] for s in series):
+        if (name, "2d") not in by or (name, "3d") not in by:
+            continue
+        for metric in VERDICT_METRICS:
+            two, three = by[name, "2d"][metric]["mean"], by[name, "3d"][metric]["mean"]
+            out.append({"name": name, "metric": metric, "gap": [
+                None if a is None or b is None else round(b - a, 6)
+                for a, b in zip(two, three, strict=True)][:n_x]})
+    return out
 
 
 # ---- the table ----
-def _cell_text(mean: Any, std: Any) -> str:
+def _num(v: float, digits: int) -> str:
+    return f"{v:.{digits}f}"
+
+
+def _cell_text(stats: dict[str, Any], k: int) -> str:
+    """One table cell: ``mean ± std [seeds' 95 % interval] W[Wilson 95 %]`` of x index k."""
+    mean, std = stats["mean"][k], stats["std"][k]
     if mean is None:
         return "-"
     if isinstance(mean, list):
-        return " / ".join(_cell_text(m, s) for m, s in zip(mean, std, strict=True))
+        return " / ".join("-" if m is None else _num(m, 1 if abs(m) >= 10 else 2) for m in mean)
     digits = 1 if abs(mean) >= 10 else 3
-    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+    text = _num(mean, digits) + ("" if std is None else f" ± {_num(std, digits)}")
+    ci = stats["ci95"][k]
+    if ci is not None and std:
+        text += f" [{_num(ci[0], digits)}, {_num(ci[1], digits)}]"
+    wil = stats.get("wilson95", [None] * (k + 1))[k]
+    if wil is not None:
+        text += f" W[{_num(wil[0], 3)}, {_num(wil[1], 3)}]"
+    return text
+
+
+def _metric_table(data: dict[str, Any], metric: str) -> list[str]:
+    xs = data["x"]["values"]
+    lines = [f"## {metric}", "", "| series | sim | " + " | ".join(map(str, xs)) + " |",
+             "|---|---|" + "---|" * len(xs)]
+    for s in data["series"]:
+        cells = [_cell_text(s[metric], k) for k in range(len(xs))]
+        lines.append(f"| {s['name']} | {s['sim']} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def _episodes_table(data: dict[str, Any]) -> list[str]:
+    xs = data["x"]["values"]
+    lines = ["## n_episodes", "", "Evaluation episodes per seed (and in all) of each point.", "",
+             "| series | sim | " + " | ".join(map(str, xs)) + " |", "|---|---|" + "---|" * len(xs)]
+    for s in data["series"]:
+        n = s["n_episodes"]
+        cells = [f"{'/'.join(map(str, eps)) or '-'} ({tot})"
+                 for eps, tot in zip(n["per_seed"], n["total"], strict=True)]
+        lines.append(f"| {s['name']} | {s['sim']} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def figure_markdown(figure: Figure, data: dict[str, Any], sensors: str) -> str:
-    """``figN.md``: one table per metric, a row per (series, sim), a column per x."""
-    xs = data["x"]["values"]
+    """``figN.md``: one table per metric, a row per (series, sim), a column per x; the episodes
+    counted; the DAO cells' engaged fraction, the verdicts and (re-evaluated) the 3D - 2D gap
+    where the data has them."""
     seeds = ", ".join(map(str, data["seeds"])) or "none"
     lines = [f"# {figure.title}", "",
-             f"Profile `{data['profile']}`, seeds {seeds}, commit `{data['commit']}`. Mean ± std "
-             f"over the seeds (population std); x: {figure.x_label} (`{data['x']['field']}`). "
-             f"`2d`: the 2D model; `3d`: MuJoCo ({sensors} sensors). The scripted baselines "
-             "(pursuit, pn) are evaluated once per point (std 0). Written by `mamtp experiment "
+             f"Profile `{data['profile']}`, seeds {seeds}, commit `{data['commit']}`. Each cell: "
+             "mean ± sample std over the seeds (ddof 1), [the 95 % t interval of the seeds' "
+             "mean], and for the rates W[the 95 % Wilson interval over the seeds' episodes "
+             f"pooled]; x: {figure.x_label} (`{data['x']['field']}`). `2d`: the 2D model; `3d`: "
+             f"MuJoCo ({sensors} sensors). The scripted baselines (pursuit, pn) are evaluated "
+             "once per point (std 0). Written by `mamtp experiment "
              f"{figure.name}` (docs/experiments.md).", ""]
+    if data.get("reevaluation"):
+        lines += [_reevaluation_line(data["reevaluation"]), ""]
     for metric in _metrics(figure):
-        lines += [f"## {metric}", "", "| series | sim | " + " | ".join(map(str, xs)) + " |",
-                  "|---|---|" + "---|" * len(xs)]
-        for s in data["series"]:
-            cells = [_cell_text(m, d) for m, d in zip(s[metric]["mean"], s[metric]["std"],
-                                                      strict=True)]
-            lines.append(f"| {s['name']} | {s['sim']} | " + " | ".join(cells) + " |")
-        lines.append("")
+        lines += _metric_table(data, metric)
+    lines += _episodes_table(data)
+    for extra in TABLES:
+        lines += extra(data)
     return "\n".join(lines)
+
+
+def _reevaluation_line(meta: dict[str, Any]) -> str:
+    shown = ", ".join(f"{k} {v}" for k, v in meta.get("settings", {}).items())
+    return (f"Re-evaluated (`mamtp experiment {meta.get('figure', '')} --reevaluate`, commit "
+            f"`{meta.get('commit')}`): {shown}; rows in `{meta.get('rows')}`.")
+
+
+def _dao_table(data: dict[str, Any]) -> list[str]:
+    dao = data.get("dao_engaged_fraction") or {}
+    if not dao:
+        return []
+    lines = ["## dao_engaged_fraction", "", "The share of each DAO cell's training updates made "
+             "while DAO's leader acted (Algorithm 1 starts it once the replay is full), per seed "
+             "and the mean.", "", "| cell | seeds | mean |", "|---|---|---|"]
+    for cell, entry in dao.items():
+        per = ", ".join("-" if f is None else f"{f:.3f}" for f in entry["per_seed"].values())
+        mean = "-" if entry["mean"] is None else f"{entry['mean']:.3f}"
+        lines.append(f"| {cell} | {per} | {mean} |")
+    return [*lines, ""]
+
+
+def _verdict_table(data: dict[str, Any]) -> list[str]:
+    verdicts = data.get("verdicts") or []
+    if not verdicts:
+        return []
+    xs = data["x"]["values"]
+    lines = ["## verdicts", "", "A difference is called where the two series' intervals are "
+             "apart on every measure (docs/experiments.md, Verdicts): `>` / `<` the first is "
+             "higher / lower, `~` not called, `?` not enough data.", "",
+             "| pair | sim | metric | " + " | ".join(map(str, xs)) + " |",
+             "|---|---|---|" + "---|" * len(xs)]
+    for v in verdicts:
+        lines.append(f"| {v['a']} vs {v['b']} | {v['sim']} | {v['metric']} | "
+                     + " | ".join(v["calls"]) + " |")
+    return [*lines, ""]
+
+
+def _gap_table(data: dict[str, Any]) -> list[str]:
+    gaps = data.get("gap_3d_2d") or []
+    if not gaps:
+        return []
+    xs = data["x"]["values"]
+    lines = ["## gap_3d_2d", "", "MuJoCo minus the 2D model, per series and point: the "
+             "difference of the means over the seeds (3d - 2d).", "",
+             "| series | metric | " + " | ".join(map(str, xs)) + " |",
+             "|---|---|" + "---|" * len(xs)]
+    for g in gaps:
+        cells = ["-" if v is None else f"{v:+.3f}" for v in g["gap"]]
+        lines.append(f"| {g['name']} | {g['metric']} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+TABLES = (_dao_table, _verdict_table, _gap_table)  # the optional sections of figN.md
 
 
 # ---- the plot ----
@@ -207,24 +367,38 @@ def _nan(values: Sequence[Any]) -> list[float]:
     return [math.nan if v is None else float(v) for v in values]
 
 
+def _bounds(intervals: Sequence[Any], y: Sequence[float]) -> tuple[list[float], list[float]]:
+    """Lower and upper ends of the intervals (the mean where there is none)."""
+    lo = [m if iv is None else float(iv[0]) for iv, m in zip(intervals, y, strict=True)]
+    hi = [m if iv is None else float(iv[1]) for iv, m in zip(intervals, y, strict=True)]
+    return lo, hi
+
+
 def _plot(ax: Any, figure: Figure, xs: list[Any], entry: dict[str, Any], metric: str) -> None:
+    """One series on one panel: the mean with the seeds' 95 % interval (bars; bands for the
+    curves) and, for the rates of the points, the Wilson interval behind (a wide pale bar)."""
     color = COLORS.get(entry["name"], "tab:gray")
     style = "-" if entry["sim"] == "2d" else "--"
-    mean, std = entry[metric]["mean"], entry[metric]["std"]
+    stats = entry[metric]
     if metric == RETURN:  # one line per pursuer
-        width = max((len(m) for m in mean if m), default=0)
+        width = max((len(m) for m in stats["mean"] if m), default=0)
         for i, marker in zip(range(width), "osv^<>Dph*", strict=False):
-            column = [None if not m else m[i] for m in mean]
+            column = [None if not m else m[i] for m in stats["mean"]]
             ax.plot(xs, _nan(column), style, color=color, marker=marker, markersize=3, lw=1)
         return
-    y, e = _nan(mean), _nan(std)
+    y = _nan(stats["mean"])
+    lo, hi = _bounds(stats["ci95"], y)
     if figure.curves:
         ax.plot(xs, y, style, color=color, lw=1.3)
-        ax.fill_between(xs, [a - b for a, b in zip(y, e, strict=True)],
-                        [a + b for a, b in zip(y, e, strict=True)], color=color, alpha=0.12, lw=0)
-    else:
-        ax.errorbar(xs, y, yerr=e, fmt=style, color=color, marker="o", markersize=4, capsize=3,
-                    lw=1.3)
+        ax.fill_between(xs, lo, hi, color=color, alpha=0.12, lw=0)
+        return
+    if stats.get("wilson95"):
+        wlo, whi = _bounds(stats["wilson95"], y)
+        ax.vlines(xs, wlo, whi, color=color, alpha=0.25, lw=5)
+    err = [[max(0.0, a - b) for a, b in zip(y, lo, strict=True)],
+           [max(0.0, b - a) for a, b in zip(y, hi, strict=True)]]
+    ax.errorbar(xs, y, yerr=err, fmt=style, color=color, marker="o", markersize=4, capsize=3,
+                lw=1.3)
 
 
 def draw_figure(figure: Figure, data: dict[str, Any], path: str | Path) -> Path:

@@ -24,7 +24,7 @@ from mamtp.sweep.spec import Learner
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "experiments"
 SERIES = {"policy1", "policy2", "policy3", "policy3-sample", "policy3-no", "policy1-dao",
           "policy3-dao", "matd3", "dao-matd3", "pursuit", "pn", "mamtp", "ppo"}
-METRICS = ("success_rate", "mean_steps_success", "collision_rate")
+METRICS = ("success_rate", "mean_steps_success", "collision_rate", "timeout_rate")
 
 
 
@@ -32,15 +32,20 @@ METRICS = ("success_rate", "mean_steps_success", "collision_rate")
 def check_figure_files(out: Path, name: str, profile: str, n_x: int) -> dict:
     """The three files of a figure exist, the JSON has the issue's keys, the PNG is not blank."""
     data = json.loads((out / f"{name}.json").read_text())
-    assert set(data) == {"figure", "profile", "seeds", "commit", "x", "series"}
+    assert set(data) == {"figure", "profile", "seeds", "commit", "x", "series",
+                         "dao_engaged_fraction", "verdicts"}
     assert data["figure"] == name and data["profile"] == profile
     assert set(data["x"]) == {"field", "values"} and len(data["x"]["values"]) == n_x
     metrics = (*METRICS, "return_per_pursuer") if name == "fig10" else METRICS
     for series in data["series"]:
         assert series["name"] in SERIES and series["sim"] in ("2d", "3d")
-        assert set(series) == {"name", "sim", *metrics}
+        assert set(series) - {"source"} == {"name", "sim", "n_episodes", *metrics}
+        assert len(series["n_episodes"]["total"]) == len(series["n_episodes"]["per_seed"]) == n_x
         for metric in metrics:
-            assert len(series[metric]["mean"]) == len(series[metric]["std"]) == n_x
+            keys = {"mean", "std", "ci95", "n_seeds"} | (
+                {"wilson95"} if metric.endswith("_rate") else set())
+            assert set(series[metric]) == keys
+            assert all(len(series[metric][k]) == n_x for k in keys)
     assert "| series | sim |" in (out / f"{name}.md").read_text()
     from PIL import Image
 
@@ -184,7 +189,12 @@ def test_plot_only_draws_from_the_committed_fixture(tmp_path):
             (out / "sweeps" / "fig9" / "results.jsonl").read_text().splitlines()]
     mine = [r["eval"]["2d"]["success_rate"] for r in rows if r["cell"] == "mamtp,relative_speed=0.8"]
     assert by[("mamtp", "2d")]["success_rate"]["mean"][0] == pytest.approx(np.mean(mine))
-    assert by[("mamtp", "2d")]["success_rate"]["std"][0] == pytest.approx(np.std(mine))
+    assert by[("mamtp", "2d")]["success_rate"]["std"][0] == pytest.approx(np.std(mine, ddof=1))
+    half = 12.706204736174707 * np.std(mine, ddof=1) / np.sqrt(2)  # t(0.975, 1), two seeds
+    assert by[("mamtp", "2d")]["success_rate"]["ci95"][0] == pytest.approx(
+        [np.mean(mine) - half, np.mean(mine) + half], abs=2e-6)
+    assert by[("mamtp", "2d")]["n_episodes"]["per_seed"][0] == [3, 3]
+    assert by[("mamtp", "3d")]["n_episodes"]["total"] == [2, 2]
     assert by[("pursuit", "3d")]["success_rate"]["std"] == [0.0, 0.0]  # evaluated once per point
     assert not (out / "sweeps" / "fig9" / "runs").exists()  # nothing was trained
 
