@@ -20,7 +20,7 @@ import csv
 import json
 import math
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -111,7 +111,10 @@ def _metrics_csv(path: Path) -> dict[int, dict[str, Any]]:
 class Results:
     """A sweep folder's resolved cells and finished rows (``seeds``: only those)."""
 
-    def __init__(self, folder: str | Path, seeds: Sequence[int] | None = None) -> None:
+    def __init__(self, folder: str | Path, seeds: Sequence[int] | None = None,
+                 rows_of: Callable[[list[dict[str, Any]]], list[dict[str, Any]]] | None = None
+                 ) -> None:
+        """``rows_of``: what becomes of the finished rows (a re-evaluation's overlay)."""
         self.folder = Path(folder)
         resolved = tomllib.loads((self.folder / "sweep.toml").read_text())
         self.settings = resolved.get("sweep", {})
@@ -120,6 +123,8 @@ class Results:
         rows = latest(read_rows(self.folder / "results.jsonl")).values()
         self.rows = [r for r in rows if r["status"] == "done" and r["cell"] in self.cells
                      and (seeds is None or r["seed"] in seeds)]
+        if rows_of is not None:
+            self.rows = rows_of(self.rows)
 
     def x_of(self, cell: str, x_field: str) -> Any:
         table, _, name = x_field.partition(".")
@@ -437,11 +442,16 @@ def draw_figure(figure: Figure, data: dict[str, Any], path: str | Path) -> Path:
 
 
 def write_figure(figure: Figure, folder: str | Path, out: str | Path, meta: dict[str, Any],
-                 seeds: Sequence[int] | None = None) -> list[Path]:
-    """``figN.json``, ``figN.md`` and ``figN.png`` in ``out`` from the sweep folder ``folder``."""
+                 seeds: Sequence[int] | None = None,
+                 rows_of: Callable[[list[dict[str, Any]]], list[dict[str, Any]]] | None = None
+                 ) -> list[Path]:
+    """``figN.json``, ``figN.md`` and ``figN.png`` in ``out`` from the sweep folder ``folder``
+    (``rows_of``: :class:`Results`')."""
     out = Path(out)
-    res = Results(folder, seeds)
+    res = Results(folder, seeds, rows_of)
     data = figure_data(figure, res, meta)
+    sensors = (meta.get("reevaluation") or {}).get("settings", {}).get("sensors")
+    res.settings = {**res.settings, **({"sensors": sensors} if sensors else {})}
     paths = [out / f"{figure.name}.{ext}" for ext in ("json", "md", "png")]
     write_text_atomic(paths[0], json.dumps(data, indent=1) + "\n")
     write_text_atomic(paths[1], figure_markdown(figure, data, res.settings.get("sensors", "rtk")))

@@ -55,6 +55,14 @@ def add_parser(sub: Any) -> None:
                    help="output folder (none: runs/experiments/<profile>); a rerun resumes it")
     p.add_argument("--plot-only", action="store_true",
                    help="draw the figures from the results in DIR, training nothing")
+    p.add_argument("--reevaluate", action="store_true",
+                   help="evaluate the trained policies in DIR again (no training; resumable): "
+                        "rows in DIR/sweeps/<sweep>/reevaluations/<settings>/, figures in "
+                        "DIR/reevaluations/<settings>/")
+    p.add_argument("--episodes-3d", type=positive_int, default=None, metavar="N",
+                   help="with --reevaluate: MuJoCo episodes per policy (none: the sweep's)")
+    p.add_argument("--episodes-2d", type=positive_int, default=None, metavar="N",
+                   help="with --reevaluate: re-evaluate in 2D too, N episodes per policy")
     p.set_defaults(func=command)
 
 
@@ -64,6 +72,13 @@ def command(args: argparse.Namespace) -> int:
     names = list(profile.covers or FIGURES) if args.figure == ALL else [args.figure]
     seeds = None if args.seeds is None else parse_seeds(args.seeds)
     out = args.out or str(Path("runs") / "experiments" / args.profile)
+    if not args.reevaluate and (args.episodes_3d or args.episodes_2d):
+        raise ExperimentError("--episodes-3d and --episodes-2d go with --reevaluate")
+    if args.reevaluate:
+        if args.plot_only:
+            raise ExperimentError("--reevaluate and --plot-only exclude each other")
+        return run_reevaluation([FIGURES[n] for n in names], profile, out, seeds,
+                                args.episodes_3d, args.episodes_2d, args.workers)
     return run_experiment([FIGURES[n] for n in names], profile, out, seeds=seeds,
                           workers=args.workers, address=args.address, plot_only=args.plot_only)
 
@@ -203,3 +218,51 @@ def draw(figures: Sequence[Figure], of: dict[str, str], sweeps: dict[str, Sweep]
         paths = write_figure(figure, folder, out, meta, seeds)
         print(f"wrote {', '.join(str(p) for p in paths)}", file=sys.stderr)
     return 0
+
+
+def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Path,
+                     seeds: Sequence[int] | None, episodes_3d: int | None,
+                     episodes_2d: int | None, workers: int | None, progress: bool = True) -> int:
+    """``--reevaluate``: evaluate each figure's sweep folder in ``out`` again
+    (:mod:`mamtp.experiments.reevaluate`) and draw its figures in
+    ``out/reevaluations/<settings tag>/``; the exit code (1: an evaluation failed)."""
+    from mamtp.experiments.figures import write_figure
+    from mamtp.experiments.reevaluate import (
+        ReevaluateError,
+        default_workers,
+        overlay,
+        read_sweep,
+        reevaluate,
+        settings_for,
+        target,
+    )
+
+    out = Path(out)
+    sweeps, of = plan(figures, profile, seeds)
+    folders = {name: folder_of(out, sweep) for name, sweep in sweeps.items()}
+    try:  # every folder and its settings checked before anything runs
+        settings = {name: settings_for(read_sweep(f)[0], episodes_3d, episodes_2d)
+                    for name, f in folders.items()}
+    except ReevaluateError as exc:
+        raise ExperimentError(str(exc)) from None
+    commit = git_commit()
+    failed = 0
+    for name, folder in folders.items():
+        drawn = sorted(f for f, s in of.items() if s == name)
+        failed += reevaluate(folder, settings[name], workers or default_workers(), progress,
+                             {"figures": drawn, "commit": commit, "profile": profile.name})
+    for figure in figures:
+        name = of[figure.name]
+        es, folder = settings[name], folders[name]
+        meta_path = folder / META_FILE
+        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        meta.setdefault("profile", profile.name)
+        meta["reevaluation"] = {"figure": figure.name, "settings": es.to_dict(), "commit": commit,
+                                "rows": str(target(folder, es) / "results.jsonl")}
+        paths = write_figure(figure, folder, out / "reevaluations" / es.tag(), meta, seeds,
+                             rows_of=lambda rows, f=folder, e=es: overlay(f, e, rows))
+        print(f"wrote {', '.join(str(p) for p in paths)}", file=sys.stderr)
+    if failed:
+        print(f"experiment --reevaluate: {failed} evaluation(s) failed; a rerun retries them",
+              file=sys.stderr)
+    return 1 if failed else 0

@@ -70,6 +70,11 @@ def test_every_figure_resolves_under_every_profile_that_covers_it_with_the_paper
                 assert cell.task.observe_rates == shipped and cell.train.pn_prior == shipped
                 if cell.learner is Learner.PPO:
                     assert figure.name in ("fig9", "fig12") and cell.ppo.timesteps >= 1
+                    continue
+                # issue 33: the paper's basic algorithm is MATD3; DAO-MATD3 only where the
+                # series says so (-dao, dao-matd3) and in our shipped configuration (mamtp)
+                dao = shipped or cell.series.endswith("-dao") or cell.series == "dao-matd3"
+                assert cell.train.algo == ("dao-matd3" if dao else "matd3"), cell.id
     as_is = Profile("as-is", "the files as they stand")
     fig8 = {c.id: c for c in figure_sweep(FIGURES["fig8"], as_is).cells}
     no, sample = fig8["policy3-no,n_pursuers=9,n_evaders=9"], fig8["policy3-sample,n_pursuers=9,n_evaders=9"]

@@ -1,0 +1,119 @@
+"""``mamtp experiment FIG --reevaluate``: a tiny sweep folder (one cell, two seeds, trained here
+without Ray) evaluated again. With the sweep's own settings and episode counts the
+re-evaluation reproduces the sweep's rows to the last digit, in one process and in two; it
+resumes (finished evaluations are skipped), and its figure carries the settings, the episodes
+and the 3D - 2D gap."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from mamtp.experiments.reevaluate import (
+    jobs_of,
+    pending_jobs,
+    read_sweep,
+    reevaluate,
+    settings_for,
+    target,
+)
+from mamtp.experiments.spec import FIGURES, PROFILES, figure_sweep
+from mamtp.sweep.records import latest, read_rows
+
+CELL = "policy3-dao,relative_speed=0.8"
+
+
+@pytest.fixture(scope="module")
+def sweep_folder(tmp_path_factory) -> Path:
+    """``out/sweeps/fig12/``: Fig. 12's smoke cell policy3-dao at 0.8 (with its baselines),
+    seeds 0 and 1, 3 2D and 2 MuJoCo evaluation episodes, trained and evaluated in process."""
+    from mamtp.sweep.driver import prepare_folder, units_of
+    from mamtp.sweep.records import write_outputs
+    from mamtp.sweep.unit import run_cell, store_returned_files
+
+    sweep = figure_sweep(FIGURES["fig12"], PROFILES["smoke"], seeds=[0, 1])
+    sweep = replace(sweep, cells=[c for c in sweep.cells if c.id == CELL],
+                    settings=replace(sweep.settings, episodes_3d=2))
+    folder = tmp_path_factory.mktemp("reeval") / "out" / "sweeps" / "fig12"
+    prepare_folder(sweep, folder)
+    rows = run_cell(units_of(sweep, folder))
+    for row in rows:
+        store_returned_files(row, folder)
+    assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows]
+    write_outputs(folder, sweep.settings.name, [CELL], rows)
+    return folder
+
+
+def _own(folder: Path):
+    return settings_for(read_sweep(folder)[0], None, read_sweep(folder)[0]["episodes_2d"])
+
+
+@pytest.mark.mujoco
+def test_a_reevaluation_with_the_sweeps_settings_reproduces_its_rows_exactly(sweep_folder):
+    es = _own(sweep_folder)
+    assert (es.episodes_3d, es.episodes_2d, es.sensors, es.eval_seed) == (2, 3, "rtk", 0)
+    assert len(jobs_of(sweep_folder, es)) == 3  # two policies and the cell's baselines
+    assert reevaluate(sweep_folder, es, workers=1, progress=False) == 0
+    own = latest(read_rows(sweep_folder / "results.jsonl"))
+    again = latest(read_rows(target(sweep_folder, es) / "results.jsonl"))
+    assert set(again) == set(own) == {(CELL, 0), (CELL, 1)}
+    for key, row in own.items():
+        assert again[key]["eval"] == row["eval"]  # every report, to the last digit
+    baselines = json.loads((target(sweep_folder, es) / "baselines" / f"{CELL}.json").read_text())
+    assert baselines == own[CELL, 0]["baselines"] and set(baselines) == {"pursuit", "pn"}
+    assert pending_jobs(sweep_folder, es) == []  # a rerun has nothing left to do
+    meta = json.loads((target(sweep_folder, es) / "reevaluation.json").read_text())
+    assert meta["settings"] == es.to_dict()
+
+
+@pytest.mark.mujoco
+@pytest.mark.slow
+def test_a_reevaluation_resumes_and_two_processes_give_the_same_rows(sweep_folder):
+    es = settings_for(read_sweep(sweep_folder)[0], 3, None)  # MuJoCo only, 3 episodes
+    assert es.tag() == "3d-3-rtk" and es.sims == ["3d"]
+    assert reevaluate(sweep_folder, es, workers=1, progress=False) == 0
+    path = target(sweep_folder, es) / "results.jsonl"
+    first = latest(read_rows(path))
+    assert all(r["eval"]["3d"]["episodes"] == 3 and set(r["eval"]) == {"3d"}
+               for r in first.values())
+    path.write_text(path.read_text().splitlines()[0] + "\n")  # as if killed after one unit
+    (target(sweep_folder, es) / "baselines" / f"{CELL}.json").unlink()
+    assert len(pending_jobs(sweep_folder, es)) == 2
+    assert reevaluate(sweep_folder, es, workers=2, progress=False) == 0
+    assert latest(read_rows(path)) == first
+
+
+@pytest.mark.mujoco
+def test_the_reevaluated_figure_records_its_settings_and_the_gap(sweep_folder, capsys):
+    from mamtp.cli import main
+
+    out = sweep_folder.parents[1]
+    code = main(["experiment", "fig12", "--profile", "smoke", "--seeds", "0,1", "--out", str(out),
+                 "--reevaluate", "--episodes-3d", "2", "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 0 and "evaluations to run; estimated" in err
+    data = json.loads((out / "reevaluations" / "3d-2-rtk" / "fig12.json").read_text())
+    assert data["reevaluation"]["settings"] == {"episodes_3d": 2, "episodes_2d": None,
+                                                "sensors": "rtk", "eval_seed": 0}
+    assert data["reevaluation"]["commit"] == data["commit"] or data["reevaluation"]["commit"]
+    by = {(s["name"], s["sim"]): s for s in data["series"]}
+    assert by["policy3-dao", "3d"]["n_episodes"]["per_seed"][0] == [2, 2]
+    gap = next(g for g in data["gap_3d_2d"] if g["name"] == "policy3-dao"
+               and g["metric"] == "success_rate")["gap"][0]
+    two, three = (by["policy3-dao", s]["success_rate"]["mean"][0] for s in ("2d", "3d"))
+    assert gap == pytest.approx(three - two, abs=1e-6)
+    assert "## gap_3d_2d" in (out / "reevaluations" / "3d-2-rtk" / "fig12.md").read_text()
+
+
+def test_episodes_without_reevaluate_and_a_missing_folder_are_one_line(tmp_path, capsys):
+    from mamtp.cli import main
+
+    assert main(["experiment", "fig9", "--episodes-3d", "5", "--out", str(tmp_path)]) == 2
+    assert "go with --reevaluate" in capsys.readouterr().err
+    assert main(["experiment", "fig9", "--reevaluate", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no sweep results in" in err and "\n" not in err
+    assert not (tmp_path / "reevaluations").exists()
