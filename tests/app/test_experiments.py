@@ -268,3 +268,47 @@ def test_the_time_model_scales_training_with_the_batch_as_measured():
     cell = figure_sweep(FIGURES["fig9"], PROFILES["quick"]).cells[0]
     with_batch = [replace(cell, train=replace(cell.train, batch_size=b)) for b in (256, 640, 1024)]
     assert [_batch_factor(c) for c in with_batch] == pytest.approx([1.0, 1.87, 2.74])
+
+
+def test_the_paper_profiles_sweep_draws_fig10_from_policy3_and_fig12_at_one_speed(tmp_path):
+    """Under ``paper`` Fig. 10 and 11 draw policy3 as MATD3 and policy3-dao as DAO-MATD3 (not
+    the POLICY1 series) from the trainings' metrics.csv, and Fig. 12 its 1.0 column."""
+    from mamtp.experiments.figures import write_figure
+    from mamtp.experiments.run import plan
+    from mamtp.sweep.driver import prepare_folder
+    from mamtp.sweep.records import write_rows
+
+    paper = PROFILES["paper"]
+    sweeps, _ = plan([FIGURES[f] for f in paper.covers], paper, [0, 1])
+    sweep = sweeps["paper_3v3_v1.0"]
+    folder = tmp_path / "sweeps" / "paper_3v3_v1.0"
+    prepare_folder(sweep, folder)
+    report = {"success_rate": 0.5, "mean_steps_success": 80.0, "collision_rate": 0.0,
+              "timeout_rate": 0.5, "episodes": 4, "per_pursuer_return": [1.0, 2.0, 3.0]}
+    rows = []
+    for k, (cell, seed) in enumerate(sweep.units()):
+        run = folder / "runs" / cell.id / f"seed{seed}"
+        run.mkdir(parents=True)
+        run.joinpath("metrics.csv").write_text(
+            "episode,env_steps,updates,success_rate,timeout_rate,return_p0,return_p1,return_p2\n"
+            f"100,6400,0,{k / 10},0.5,1,2,3\n200,12800,0,{k / 10 + 0.05},0.4,1,2,3\n")
+        rows.append({"cell": cell.id, "seed": seed, "series": cell.series, "status": "done",
+                     "eval": {"2d": report, "3d": report}, "baselines": {}})
+    write_rows(folder / "results.jsonl", rows)
+    write_figure(FIGURES["fig10"], folder, tmp_path, {"profile": "paper"})
+    data = json.loads((tmp_path / "fig10.json").read_text())
+    drawn = {(s["name"], s.get("source"), s["sim"]) for s in data["series"]}
+    assert drawn == {("matd3", "policy3", "2d"), ("dao-matd3", "policy3-dao", "2d")}
+    assert data["x"]["values"] == [100, 200]
+    by = {s["name"]: s for s in data["series"]}
+    units = [c.series for c, _ in sweep.units()]
+    k3 = [k for k, s in enumerate(units) if s == "policy3"]
+    assert by["matd3"]["success_rate"]["mean"][0] == pytest.approx(sum(k3) / 10 / len(k3))
+    assert by["matd3"]["n_episodes"]["per_seed"][0] == [100, 100]  # eval_episodes each
+    write_figure(FIGURES["fig12"], folder, tmp_path, {"profile": "paper"})
+    data = json.loads((tmp_path / "fig12.json").read_text())
+    assert data["x"]["values"] == [1.0]
+    assert {s["name"] for s in data["series"]} == {"policy3", "policy3-dao", "policy1",
+                                                   "policy1-dao"}
+    assert {(v["a"], v["b"]) for v in data["verdicts"]} >= {("policy3-dao", "policy3"),
+                                                           ("policy1-dao", "policy1")}
