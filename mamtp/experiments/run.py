@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from mamtp.cli_args import positive_int
-from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Profile
+from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Geometry, Profile, geometry
 from mamtp.sweep.cost import baseline_cost_s, duration, estimate_text, unit_cost_s  # noqa: F401
 from mamtp.sweep.spec import Sweep, parse_seeds
 from mamtp.training.learners import missing_for
@@ -55,6 +55,10 @@ def add_parser(sub: Any) -> None:
                    help="output folder (none: runs/experiments/<profile>); a rerun resumes it")
     p.add_argument("--plot-only", action="store_true",
                    help="draw the figures from the results in DIR, training nothing")
+    p.add_argument("--geometry", metavar="NAME", default=None,
+                   help="a task preset (configs/NAME.toml) over every cell, e.g. paper_literal "
+                        "(none: the project's reading); default --out "
+                        "runs/experiments/<profile>-<NAME>")
     p.add_argument("--reevaluate", action="store_true",
                    help="evaluate the trained policies in DIR again (no training; resumable): "
                         "rows in DIR/sweeps/<sweep>/reevaluations/<settings>/, figures in "
@@ -71,24 +75,32 @@ def command(args: argparse.Namespace) -> int:
     profile = PROFILES[args.profile]
     names = list(profile.covers or FIGURES) if args.figure == ALL else [args.figure]
     seeds = None if args.seeds is None else parse_seeds(args.seeds)
-    out = args.out or str(Path("runs") / "experiments" / args.profile)
+    geo = None if args.geometry is None else geometry(args.geometry)
+    out = args.out or default_out(profile, geo)
     if not args.reevaluate and (args.episodes_3d or args.episodes_2d):
         raise ExperimentError("--episodes-3d and --episodes-2d go with --reevaluate")
     if args.reevaluate:
         if args.plot_only:
             raise ExperimentError("--reevaluate and --plot-only exclude each other")
         return run_reevaluation([FIGURES[n] for n in names], profile, out, seeds,
-                                args.episodes_3d, args.episodes_2d, args.workers)
+                                args.episodes_3d, args.episodes_2d, args.workers, geometry=geo)
     return run_experiment([FIGURES[n] for n in names], profile, out, seeds=seeds,
-                          workers=args.workers, address=args.address, plot_only=args.plot_only)
+                          workers=args.workers, address=args.address, plot_only=args.plot_only,
+                          geometry=geo)
+
+
+def default_out(profile: Profile, geo: Geometry | None) -> str:
+    """``runs/experiments/<profile>`` (with a geometry: ``<profile>-<geometry name>``)."""
+    return str(Path("runs") / "experiments" / (
+        profile.name if geo is None else f"{profile.name}-{geo.name}"))
 
 
 def folder_of(out: Path, sweep: Sweep) -> Path:
     return out / "sweeps" / sweep.settings.name
 
 
-def plan(figures: Sequence[Figure], profile: Profile,
-         seeds: Sequence[int] | None) -> tuple[dict[str, Sweep], dict[str, str]]:
+def plan(figures: Sequence[Figure], profile: Profile, seeds: Sequence[int] | None,
+         geometry: Geometry | None = None) -> tuple[dict[str, Sweep], dict[str, str]]:
     """The distinct sweeps (by name) and each figure's sweep name; figures sharing a sweep
     name must resolve to the same sweep."""
     from mamtp.experiments.spec import figure_sweep
@@ -96,7 +108,7 @@ def plan(figures: Sequence[Figure], profile: Profile,
     sweeps: dict[str, Sweep] = {}
     of: dict[str, str] = {}
     for figure in figures:
-        sweep = figure_sweep(figure, profile, seeds)
+        sweep = figure_sweep(figure, profile, seeds, geometry)
         name = sweep.settings.name
         if name in sweeps and sweeps[name].to_dict() != sweep.to_dict():
             raise ExperimentError(f"{profile.sweep_file(figure)} names the sweep {name!r} of another figure "
@@ -151,11 +163,12 @@ def _announce(figures: Sequence[Figure], profile: Profile, sweeps: dict[str, Swe
 def run_experiment(figures: Sequence[Figure], profile: Profile, out: str | Path,
                    seeds: Sequence[int] | None = None, workers: int | None = None,
                    address: str | None = None, plot_only: bool = False,
-                   progress: bool = True) -> int:
-    """Run (unless ``plot_only``) and draw ``figures``; the exit code (1: a unit failed)."""
+                   progress: bool = True, geometry: Geometry | None = None) -> int:
+    """Run (unless ``plot_only``) and draw ``figures`` (``geometry``: a task preset over every
+    cell); the exit code (1: a unit failed)."""
     from mamtp.sweep.driver import prepare_folder
 
-    sweeps, of = plan(figures, profile, seeds)
+    sweeps, of = plan(figures, profile, seeds, geometry)
     if plot_only:
         return draw(figures, of, sweeps, check_output_dir(out, "--out"), profile, seeds, require=True)
     todo = pending(sweeps, Path(out))  # reads only: a refusal below leaves nothing written
@@ -168,7 +181,7 @@ def run_experiment(figures: Sequence[Figure], profile: Profile, out: str | Path,
         prepare_folder(sweep, folder_of(out, sweep))
     _announce(figures, profile, sweeps, todo, out, workers, address)
     meta = {"profile": profile.name, "seeds": list(next(iter(sweeps.values())).settings.seeds),
-            "commit": git_commit()}
+            "commit": git_commit(), **({} if geometry is None else {"geometry": geometry.to_dict()})}
     for name, sweep in sweeps.items():
         path = folder_of(out, sweep) / META_FILE
         before = json.loads(path.read_text()).get("figures", []) if path.is_file() else []
@@ -222,7 +235,8 @@ def draw(figures: Sequence[Figure], of: dict[str, str], sweeps: dict[str, Sweep]
 
 def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Path,
                      seeds: Sequence[int] | None, episodes_3d: int | None,
-                     episodes_2d: int | None, workers: int | None, progress: bool = True) -> int:
+                     episodes_2d: int | None, workers: int | None, progress: bool = True,
+                     geometry: Geometry | None = None) -> int:
     """``--reevaluate``: evaluate each figure's sweep folder in ``out`` again
     (:mod:`mamtp.experiments.reevaluate`) and draw its figures in
     ``out/reevaluations/<settings tag>/``; the exit code (1: an evaluation failed)."""
@@ -238,7 +252,7 @@ def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Pat
     )
 
     out = Path(out)
-    sweeps, of = plan(figures, profile, seeds)
+    sweeps, of = plan(figures, profile, seeds, geometry)
     folders = {name: folder_of(out, sweep) for name, sweep in sweeps.items()}
     try:  # every folder and its settings checked before anything runs
         settings = {name: settings_for(read_sweep(f)[0], episodes_3d, episodes_2d)

@@ -146,11 +146,45 @@ def _overrides(profile: Profile, episodes: int | None, eval_every: int | None) -
     return out
 
 
-def figure_sweep(figure: Figure, profile: Profile, seeds: Sequence[int] | None = None) -> Sweep:
-    """The figure's sweep under ``profile`` (``seeds``: None, the profile's). One-line
+# the figures' own axes and scenario: a geometry preset does not set them
+SCENARIO_FIELDS = ("n_pursuers", "n_evaders", "relative_speed", "allocation", "evader_path")
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """A task preset applied to every cell of every figure (``--geometry NAME``): its fields
+    except :data:`SCENARIO_FIELDS`, over the figure file's ``[task]`` and under the series' and
+    the grid's fields."""
+
+    name: str
+    task: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "task": self.task}
+
+
+def geometry(name: str) -> Geometry:
+    """The geometry of task preset ``name`` (``configs/NAME.toml``, or a task TOML's path). A
+    one-line ValueError (``TaskError``) for an unknown preset or a bad field."""
+    from mamtp_mj.task import _check_task_file, read_toml, task_from_dict
+
+    raw = read_toml(name)
+    _check_task_file(raw, name)
+    data = dict(raw["task"]) if "task" in raw else dict(raw)
+    task_from_dict(data, source=name)  # every field checked
+    fields = {k: v for k, v in data.items() if k not in SCENARIO_FIELDS}
+    return Geometry(Path(name).stem, fields)
+
+
+def figure_sweep(figure: Figure, profile: Profile, seeds: Sequence[int] | None = None,
+                 geometry: Geometry | None = None) -> Sweep:
+    """The figure's sweep under ``profile`` (``seeds``: None, the profile's; ``geometry``: a
+    task preset over every cell, None: the files' own). One-line
     :class:`~mamtp.sweep.spec.SweepError` for a bad file or value."""
     file = profile.sweep_file(figure)
     raw = tomllib.loads(file.read_text())
+    if geometry is not None:
+        raw["task"] = {**raw.get("task", {}), **geometry.task}
     if profile.x_points is not None and not figure.curves:
         _grid_subset(raw, figure.x_field, profile.x_points)
     seeds = list(profile.seeds if seeds is None else seeds)
