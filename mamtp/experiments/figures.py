@@ -224,14 +224,22 @@ def figure_data(figure: Figure, res: Results, meta: dict[str, Any]) -> dict[str,
     for key in ("geometry", "reevaluation"):
         if meta.get(key) is not None:
             data[key] = meta[key]
-    if meta.get("reevaluation") is not None:
-        data["gap_3d_2d"] = gaps(series, len(xs))
+    if meta.get("reevaluation") is not None:  # the curves are the trainings': the final policies
+        data["gap_3d_2d"] = gaps(_final_series(figure, res) if figure.curves else series, len(xs))
     return data
+
+
+def _final_series(figure: Figure, res: Results) -> list[dict[str, Any]]:
+    """A curve figure's final policies as one-point series (what a re-evaluation evaluates)."""
+    drawn = {name: CURVE_SERIES[name] for name in res.series if name in CURVE_SERIES}
+    return [_entry(drawn[name], sim, figure, [[r["eval"].get(sim) for r in res.rows_of(name)]])
+            for name in drawn for sim in res.settings.get("evaluate", ["2d"])]
 
 
 def gaps(series: list[dict[str, Any]], n_x: int) -> list[dict[str, Any]]:
     """Per series with both sims and metric of :data:`VERDICT_METRICS`: the mean in MuJoCo minus
-    the mean in 2D at each x (None where either is missing)."""
+    the mean in 2D at each x (None where either is missing; a curve figure: one value, its
+    final policies', ``n_x`` aside)."""
     by = {(s["name"], s["sim"]): s for s in series}
     out = []
     for name in dict.fromkeys(s["name"] for s in series):
@@ -241,7 +249,7 @@ def gaps(series: list[dict[str, Any]], n_x: int) -> list[dict[str, Any]]:
             two, three = by[name, "2d"][metric]["mean"], by[name, "3d"][metric]["mean"]
             out.append({"name": name, "metric": metric, "gap": [
                 None if a is None or b is None else round(b - a, 6)
-                for a, b in zip(two, three, strict=True)][:n_x]})
+                for a, b in zip(two, three, strict=True)]})
     return out
 
 
@@ -353,9 +361,10 @@ def _gap_table(data: dict[str, Any]) -> list[str]:
     gaps = data.get("gap_3d_2d") or []
     if not gaps:
         return []
-    xs = data["x"]["values"]
+    xs = data["x"]["values"] if len(gaps[0]["gap"]) == len(data["x"]["values"]) else ["final"]
     lines = ["## gap_3d_2d", "", "MuJoCo minus the 2D model, per series and point: the "
-             "difference of the means over the seeds (3d - 2d).", "",
+             "difference of the means over the seeds (3d - 2d; a curve figure: of the final "
+             "policies).", "",
              "| series | metric | " + " | ".join(map(str, xs)) + " |",
              "|---|---|" + "---|" * len(xs)]
     for g in gaps:

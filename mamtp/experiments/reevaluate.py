@@ -236,7 +236,7 @@ def reevaluate(folder: str | Path, es: EvalSettings, workers: int = 1, progress:
     total = len(jobs_of(folder, es))
     cost = sum(job_cost_s(j) for j in todo)
     print(f"reevaluate {folder.name} with {es.tag()}: {len(todo)} of {total} evaluations to run; "
-          f"estimated {duration(cost, 'core')}, {duration(cost / max(1, workers))} on {workers} "
+          f"estimated {duration(cost, 'core-')}, {duration(cost / max(1, workers))} on {workers} "
           f"worker(s); rows in {where}", file=sys.stderr)
     where.mkdir(parents=True, exist_ok=True)
     write_text_atomic(where / META, json.dumps({"settings": es.to_dict(), **(meta or {})},

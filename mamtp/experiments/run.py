@@ -259,6 +259,10 @@ def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Pat
                     for name, f in folders.items()}
     except ReevaluateError as exc:
         raise ExperimentError(str(exc)) from None
+    missing = missing_for([c.get("learner", "matd3") for f in folders.values()
+                           for c in read_sweep(f)[1].values()])
+    if missing:
+        raise ExperimentError(missing)
     commit = git_commit()
     failed = 0
     for name, folder in folders.items():
