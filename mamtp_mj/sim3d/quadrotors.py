@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -77,7 +78,8 @@ class Quadrotors:
     rendering) and the greying of captured evaders need B = 1."""
 
     def __init__(self, task: TaskConfig, num_envs: int = 1, sensors: str = "rtk",
-                 sim: SimConfig | None = None, on_frame: Callable[[], None] | None = None) -> None:
+                 sim: SimConfig | None = None, on_frame: Callable[[], None] | None = None,
+                 threads: int = 1) -> None:
         if sensors not in PRESETS:
             raise ValueError(f"sensors={sensors!r} is not allowed: one of {', '.join(PRESETS)}")
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
@@ -85,6 +87,11 @@ class Quadrotors:
         self.task, self.n, self.num_envs = task, task.n_pursuers, int(num_envs)
         if on_frame is not None and self.num_envs > 1:
             raise ValueError(f"frame_hook needs num_envs=1 (got {num_envs}): it renders one arena")
+        if not (isinstance(threads, (int, np.integer)) and threads >= 1):
+            raise ValueError(f"threads={threads!r} is not allowed: must be an int >= 1")
+        # mj_step releases the GIL: the arenas' physics steps run on this many threads
+        self.threads = min(int(threads), self.num_envs)
+        self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
         self.sim = sim or SimConfig()
         self.sensors = sensors
         self.on_frame = on_frame
@@ -125,6 +132,7 @@ class Quadrotors:
         self._act_views = [d.act for d in self.datas]
         self._ctrl_cols = self.scene.actuator_idx.reshape(-1)
         self._ctrl_all = np.zeros((nb, self.model.nu))
+        self._quad_rows = np.arange(nb * self.scene.n_quads).reshape(nb, -1)
         self.commands = CommandChain(self.task, sim.border_brake, sim.border_lag,
                                      sim.turn_ff_tau, sim.evader_ff_tau, nb)
 
@@ -294,26 +302,42 @@ class Quadrotors:
         return contact, crashed
 
     def _control(self, k: int, vel_path: np.ndarray, live_idx: list[int]) -> None:
-        """The controller's thrusts at physics step ``k``, written to the live arenas."""
+        """The controller's thrusts at physics step ``k`` (for the live arenas: their next
+        physics steps apply them)."""
         nb, n, nav = self.num_envs, self.n, self.navigator
         frac = (k + 0.5 * self.sim.control_every) / self.physics_per_step
         est = nav.state
         yaw_e = nav.yaw.reshape(nb, -1)[:, n:]
         sp = self.commands.setpoints(frac, est[:, :2], est[:, 7:9], yaw_e)
+        rows = None  # every quad, or only those of the live arenas (the others stand still)
+        if len(live_idx) < nb:
+            rows = self._quad_rows[live_idx].reshape(-1)
         thrust = self.controller.thrusts(est, sp.vel_xy, sp.yaw, sp.yaw_rate, self.task.altitude,
-                                         acc_xy_ff=sp.acc_xy_ff, path_vel_xy=vel_path)
-        ctrl = self._ctrl_all
-        ctrl[:, self._ctrl_cols] = thrust.reshape(nb, -1)
-        for b in live_idx:
-            self._ctrl_views[b][:] = ctrl[b]
+                                         acc_xy_ff=sp.acc_xy_ff, path_vel_xy=vel_path, rows=rows)
+        # written to each live arena's MjData just before its physics step (_step_arenas)
+        self._ctrl_all[:, self._ctrl_cols] = thrust.reshape(nb, -1)
 
     def _physics_step(self, live_idx: list[int], contact: np.ndarray) -> list[int]:
-        """One ``mj_step`` of every live arena; marks pursuer contacts in ``contact`` [B] and
-        returns the arenas that diverged."""
+        """One ``mj_step`` of every live arena (on ``threads`` threads, each a contiguous share
+        of them: the arenas are independent, so the result is the same); marks pursuer
+        contacts in ``contact`` [B] and returns the arenas that diverged, in order."""
+        if self._pool is None or len(live_idx) < 2:
+            return self._step_arenas(live_idx, contact)
+        shares = [list(c) for c in np.array_split(live_idx, min(self.threads, len(live_idx)))]
+        others = [self._pool.submit(self._step_arenas, c, contact) for c in shares[1:]]
+        diverged = self._step_arenas(shares[0], contact)
+        for f in others:
+            diverged += f.result()
+        return diverged
+
+    def _step_arenas(self, arenas: Sequence[int], contact: np.ndarray) -> list[int]:
         model, half_dt = self.model, 0.5 * self.sim.physics_timestep
+        ctrl, ctrl_views = self._ctrl_all, self._ctrl_views
         diverged = []
-        for b in live_idx:
+        for b in arenas:
+            b = int(b)
             d = self.datas[b]
+            ctrl_views[b][:] = ctrl[b]  # the last control tick's thrusts
             t0 = d.time
             if t0 == 0.0:  # first step of an episode: count MuJoCo's warnings
                 w0 = self._warning_count(b)
@@ -327,6 +351,12 @@ class Quadrotors:
             elif d.ncon and not contact[b]:
                 contact[b] = self._pursuer_contact(b)
         return diverged
+
+    def close(self) -> None:
+        """Stop the physics threads (if any); the object steps on one thread afterwards."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool, self.threads = None, 1
 
     def _record_errors(self, active: np.ndarray, z: np.ndarray, p1: np.ndarray,
                        goal: np.ndarray) -> None:
