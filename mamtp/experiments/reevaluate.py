@@ -35,15 +35,9 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from mamtp.sweep.cost import (
-    EVAL2D_S_PER_STEP_3V3,
-    EVAL3D_EPISODES_PER_S_3V3,
-    EVAL3D_EPISODES_PER_S_9V9,
-    UNIT_OVERHEAD_S,
-    _scale,
-    duration,
-)
+from mamtp.sweep.cost import EVAL2D_S_PER_STEP_3V3, UNIT_OVERHEAD_S, duration
 from mamtp.sweep.records import latest, read_rows, write_rows
+from mamtp_mj.evaluation.eval3d import episodes_per_s
 from mamtp_mj.files import write_text_atomic
 
 FOLDER = "reevaluations"
@@ -151,7 +145,7 @@ def job_cost_s(job: Job) -> float:
     n = int(job.cell["task"]["n_pursuers"])
     steps = min(int(job.cell["task"]["max_steps"]), 80 * n)
     s = job.settings
-    one = s["episodes_3d"] / _scale(n, EVAL3D_EPISODES_PER_S_3V3, EVAL3D_EPISODES_PER_S_9V9, 9)
+    one = s["episodes_3d"] / episodes_per_s(n)  # one process (mamtp bench mujoco)
     if "2d" in s["evaluate"]:
         one += s["episodes_2d"] * steps * EVAL2D_S_PER_STEP_3V3 * (n / 3) ** 0.7
     return UNIT_OVERHEAD_S + one * (len(job.baselines) if job.seed is None else 1)
