@@ -24,7 +24,7 @@ from mamtp.sweep.spec import Learner
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "experiments"
 SERIES = {"policy1", "policy2", "policy3", "policy3-sample", "policy3-no", "policy1-dao",
           "policy3-dao", "matd3", "dao-matd3", "pursuit", "pn", "mamtp", "ppo"}
-METRICS = ("success_rate", "mean_steps_success", "collision_rate")
+METRICS = ("success_rate", "mean_steps_success", "collision_rate", "timeout_rate")
 
 
 
@@ -32,15 +32,20 @@ METRICS = ("success_rate", "mean_steps_success", "collision_rate")
 def check_figure_files(out: Path, name: str, profile: str, n_x: int) -> dict:
     """The three files of a figure exist, the JSON has the issue's keys, the PNG is not blank."""
     data = json.loads((out / f"{name}.json").read_text())
-    assert set(data) == {"figure", "profile", "seeds", "commit", "x", "series"}
+    assert set(data) == {"figure", "profile", "seeds", "commit", "x", "series",
+                         "dao_engaged_fraction", "verdicts"}
     assert data["figure"] == name and data["profile"] == profile
     assert set(data["x"]) == {"field", "values"} and len(data["x"]["values"]) == n_x
     metrics = (*METRICS, "return_per_pursuer") if name == "fig10" else METRICS
     for series in data["series"]:
         assert series["name"] in SERIES and series["sim"] in ("2d", "3d")
-        assert set(series) == {"name", "sim", *metrics}
+        assert set(series) - {"source"} == {"name", "sim", "n_episodes", *metrics}
+        assert len(series["n_episodes"]["total"]) == len(series["n_episodes"]["per_seed"]) == n_x
         for metric in metrics:
-            assert len(series[metric]["mean"]) == len(series[metric]["std"]) == n_x
+            keys = {"mean", "std", "ci95", "n_seeds"} | (
+                {"wilson95"} if metric.endswith("_rate") else set())
+            assert set(series[metric]) == keys
+            assert all(len(series[metric][k]) == n_x for k in keys)
     assert "| series | sim |" in (out / f"{name}.md").read_text()
     from PIL import Image
 
@@ -65,6 +70,11 @@ def test_every_figure_resolves_under_every_profile_that_covers_it_with_the_paper
                 assert cell.task.observe_rates == shipped and cell.train.pn_prior == shipped
                 if cell.learner is Learner.PPO:
                     assert figure.name in ("fig9", "fig12") and cell.ppo.timesteps >= 1
+                    continue
+                # issue 33: the paper's basic algorithm is MATD3; DAO-MATD3 only where the
+                # series says so (-dao, dao-matd3) and in our shipped configuration (mamtp)
+                dao = shipped or cell.series.endswith("-dao") or cell.series == "dao-matd3"
+                assert cell.train.algo == ("dao-matd3" if dao else "matd3"), cell.id
     as_is = Profile("as-is", "the files as they stand")
     fig8 = {c.id: c for c in figure_sweep(FIGURES["fig8"], as_is).cells}
     no, sample = fig8["policy3-no,n_pursuers=9,n_evaders=9"], fig8["policy3-sample,n_pursuers=9,n_evaders=9"]
@@ -184,7 +194,12 @@ def test_plot_only_draws_from_the_committed_fixture(tmp_path):
             (out / "sweeps" / "fig9" / "results.jsonl").read_text().splitlines()]
     mine = [r["eval"]["2d"]["success_rate"] for r in rows if r["cell"] == "mamtp,relative_speed=0.8"]
     assert by[("mamtp", "2d")]["success_rate"]["mean"][0] == pytest.approx(np.mean(mine))
-    assert by[("mamtp", "2d")]["success_rate"]["std"][0] == pytest.approx(np.std(mine))
+    assert by[("mamtp", "2d")]["success_rate"]["std"][0] == pytest.approx(np.std(mine, ddof=1))
+    half = 12.706204736174707 * np.std(mine, ddof=1) / np.sqrt(2)  # t(0.975, 1), two seeds
+    assert by[("mamtp", "2d")]["success_rate"]["ci95"][0] == pytest.approx(
+        [np.mean(mine) - half, np.mean(mine) + half], abs=2e-6)
+    assert by[("mamtp", "2d")]["n_episodes"]["per_seed"][0] == [3, 3]
+    assert by[("mamtp", "3d")]["n_episodes"]["total"] == [2, 2]
     assert by[("pursuit", "3d")]["success_rate"]["std"] == [0.0, 0.0]  # evaluated once per point
     assert not (out / "sweeps" / "fig9" / "runs").exists()  # nothing was trained
 
@@ -253,3 +268,47 @@ def test_the_time_model_scales_training_with_the_batch_as_measured():
     cell = figure_sweep(FIGURES["fig9"], PROFILES["quick"]).cells[0]
     with_batch = [replace(cell, train=replace(cell.train, batch_size=b)) for b in (256, 640, 1024)]
     assert [_batch_factor(c) for c in with_batch] == pytest.approx([1.0, 1.87, 2.74])
+
+
+def test_the_paper_profiles_sweep_draws_fig10_from_policy3_and_fig12_at_one_speed(tmp_path):
+    """Under ``paper`` Fig. 10 and 11 draw policy3 as MATD3 and policy3-dao as DAO-MATD3 (not
+    the POLICY1 series) from the trainings' metrics.csv, and Fig. 12 its 1.0 column."""
+    from mamtp.experiments.figures import write_figure
+    from mamtp.experiments.run import plan
+    from mamtp.sweep.driver import prepare_folder
+    from mamtp.sweep.records import write_rows
+
+    paper = PROFILES["paper"]
+    sweeps, _ = plan([FIGURES[f] for f in paper.covers], paper, [0, 1])
+    sweep = sweeps["paper_3v3_v1.0"]
+    folder = tmp_path / "sweeps" / "paper_3v3_v1.0"
+    prepare_folder(sweep, folder)
+    report = {"success_rate": 0.5, "mean_steps_success": 80.0, "collision_rate": 0.0,
+              "timeout_rate": 0.5, "episodes": 4, "per_pursuer_return": [1.0, 2.0, 3.0]}
+    rows = []
+    for k, (cell, seed) in enumerate(sweep.units()):
+        run = folder / "runs" / cell.id / f"seed{seed}"
+        run.mkdir(parents=True)
+        run.joinpath("metrics.csv").write_text(
+            "episode,env_steps,updates,success_rate,timeout_rate,return_p0,return_p1,return_p2\n"
+            f"100,6400,0,{k / 10},0.5,1,2,3\n200,12800,0,{k / 10 + 0.05},0.4,1,2,3\n")
+        rows.append({"cell": cell.id, "seed": seed, "series": cell.series, "status": "done",
+                     "eval": {"2d": report, "3d": report}, "baselines": {}})
+    write_rows(folder / "results.jsonl", rows)
+    write_figure(FIGURES["fig10"], folder, tmp_path, {"profile": "paper"})
+    data = json.loads((tmp_path / "fig10.json").read_text())
+    drawn = {(s["name"], s.get("source"), s["sim"]) for s in data["series"]}
+    assert drawn == {("matd3", "policy3", "2d"), ("dao-matd3", "policy3-dao", "2d")}
+    assert data["x"]["values"] == [100, 200]
+    by = {s["name"]: s for s in data["series"]}
+    units = [c.series for c, _ in sweep.units()]
+    k3 = [k for k, s in enumerate(units) if s == "policy3"]
+    assert by["matd3"]["success_rate"]["mean"][0] == pytest.approx(sum(k3) / 10 / len(k3))
+    assert by["matd3"]["n_episodes"]["per_seed"][0] == [100, 100]  # eval_episodes each
+    write_figure(FIGURES["fig12"], folder, tmp_path, {"profile": "paper"})
+    data = json.loads((tmp_path / "fig12.json").read_text())
+    assert data["x"]["values"] == [1.0]
+    assert {s["name"] for s in data["series"]} == {"policy3", "policy3-dao", "policy1",
+                                                   "policy1-dao"}
+    assert {(v["a"], v["b"]) for v in data["verdicts"]} >= {("policy3-dao", "policy3"),
+                                                           ("policy1-dao", "policy1")}
