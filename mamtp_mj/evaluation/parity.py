@@ -14,14 +14,16 @@ from mamtp_mj.task import TaskConfig
 
 
 def random_command_parity(seed: int = 0, seconds: float = 60.0, sensors: str = "rtk",
-                          apf: bool = False) -> dict[str, float]:
+                          apf: bool = False, base: TaskConfig | None = None) -> dict[str, float]:
     """Fly one pursuer on random heading-rate commands (uniform in [-1, 1], a new one every
     policy step) in 2D and in MuJoCo from the same start; the 3D path's distance to the 2D path
     (RMS and max, m), the largest 3D distance from the arena centre (m), and the fraction of
     2D steps spent sliding along the border. The evader (one, on the circle path at a tenth of
-    the speed, with a 1 cm capture radius) only gives the APF a target."""
-    task = TaskConfig(n_pursuers=1, n_evaders=1, capture_radius=0.01, evader_path="circle",
-                      relative_speed=0.1, max_steps=max(1, round(seconds / 0.1)), apf=apf)
+    the speed, with a 1 cm capture radius) only gives the APF a target. ``base``: the task whose
+    other fields (speed, turn rate, dt) are flown (default: the default task)."""
+    base = TaskConfig() if base is None else base
+    task = base.replace(n_pursuers=1, n_evaders=1, capture_radius=0.01, evader_path="circle",
+                        relative_speed=0.1, max_steps=max(1, round(seconds / base.dt)), apf=apf)
     steps = task.max_steps
     actions = np.random.default_rng(seed).uniform(-1, 1, size=(steps, 1, 1))
     two = Pursuit2D(task, num_envs=1, seed=[seed], auto_reset=False)
