@@ -110,3 +110,20 @@ def test_every_2d_step_equals_that_at_pursuer_speed_5_8(n, allocation, path, spe
 def test_pursuit_episodes_equal_the_5_8_ones_to_their_end(n, allocation):
     lit, fast = literal_pair(n_pursuers=n, n_evaders=n, relative_speed=0.8, allocation=allocation)
     assert fly(lit, fast, seed=7, num_envs=6, noise=0.0, resync=False) > 20
+
+
+@pytest.mark.slow
+def test_mamtp_eval_takes_the_preset_and_flies_the_5_8_episodes(capsys):
+    import json
+
+    from mamtp.cli import main
+
+    runs = []
+    for task_args in (["--task", "paper_literal"], ["--set", "pursuer_speed=5.8"]):
+        assert main(["eval", "--policy", "pursuit", *task_args, "--set", "relative_speed=0.8",
+                     "--episodes", "4", "--json"]) == 0
+        runs.append(json.loads(capsys.readouterr().out))
+    lit, fast = runs
+    assert (lit["task"]["dt"], fast["task"]["dt"]) == (0.5, 0.1)
+    for key in ("success_rate", "collision_rate", "mean_steps", "mean_captures"):
+        assert lit[key] == fast[key], key
