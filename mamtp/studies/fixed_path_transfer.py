@@ -45,7 +45,8 @@ GROUPS: dict[str, tuple[str, dict[int | None, str]]] = {
        for v in ("0.8", "1.0")},
 }
 DEFAULT_3D = ("shipped:-:circle,shipped:-:concentric,policy3-dao-v0.8:0:circle,"
-              "policy3-dao-v0.8:0:concentric,policy3-dao-v1.0:0:circle,policy3-dao-v1.0:0:concentric")
+              "policy3-dao-v0.8:0:concentric,policy3-dao-v1.0:0:circle,policy3-dao-v1.0:0:concentric,"
+              "policy3-v1.0:0:circle,policy3-v1.0:0:concentric")
 KEPT = ("success_rate", "collision_rate", "timeout_rate", "crash_rate", "mean_steps_success")
 
 
