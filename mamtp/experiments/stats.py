@@ -50,15 +50,13 @@ def sample_std(values: Sequence[float]) -> float | None:
 
 
 def wilson(successes: float, n: int) -> tuple[float, float] | None:
-    """The 95 % Wilson score interval of a rate of ``successes`` in ``n`` trials (None for
-    n = 0)."""
+    """The 95 % Wilson score interval of a rate of ``successes`` (rounded to a count) in ``n``
+    trials (None for n = 0): ``(p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)``,
+    computed by SciPy's ``binomtest(...).proportion_ci(method="wilson")``."""
     if n <= 0:
         return None
-    p = successes / n
-    denom = 1 + Z * Z / n
-    centre = (p + Z * Z / (2 * n)) / denom
-    half = Z * math.sqrt(p * (1 - p) / n + Z * Z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    ci = sps.binomtest(round(successes), n).proportion_ci(confidence_level=LEVEL, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def _pair(interval: tuple[float, float] | None) -> list[float] | None:

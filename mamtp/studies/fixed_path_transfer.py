@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from mamtp.studies.intervals import seed_std, wilson
+from mamtp.experiments.stats import sample_std as seed_std
+from mamtp.experiments.stats import wilson
 from mamtp_mj.evaluation.episodes import evaluate_2d, nan_to_none
 from mamtp_mj.files import check_output_dir, write_text_atomic
 from mamtp_mj.task import TaskConfig
@@ -71,7 +72,7 @@ def cell(group: str, seed: int | None, path: str, sim: str, result: dict[str, An
     eps = result["episodes"]
     row = {"group": group, "seed": seed, "path": path, "policy": policy, "sim": sim,
            "episodes": eps, **{k: result[k] for k in KEPT},
-           "success_wilson": wilson(result["success_rate"], eps)}
+           "success_wilson": wilson(result["success_rate"] * eps, eps)}
     if "mean_tracking_error" in result:
         row["mean_tracking_error"] = result["mean_tracking_error"]
     return row

@@ -22,7 +22,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from mamtp.studies.intervals import wilson
+from mamtp.experiments.stats import wilson
 from mamtp_mj.evaluation.episodes import evaluate_2d, nan_to_none
 from mamtp_mj.evaluation.scripted import pure_pursuit_policy
 from mamtp_mj.files import check_output_dir, write_text_atomic
@@ -71,8 +71,8 @@ def row(reading: str, allocation: str, n: int, sim: str, result: dict[str, Any],
     eps = result["episodes"]
     return {"reading": reading, "allocation": allocation, "n": n, "sim": sim, "episodes": eps,
             **{k: result[k] for k in keys},
-            "success_wilson": wilson(result["success_rate"], eps),
-            "collision_wilson": wilson(result["collision_rate"], eps)}
+            "success_wilson": wilson(result["success_rate"] * eps, eps),
+            "collision_wilson": wilson(result["collision_rate"] * eps, eps)}
 
 
 def measure_2d(episodes: int, seed: int) -> list[dict[str, Any]]:

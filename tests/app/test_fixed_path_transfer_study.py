@@ -10,8 +10,9 @@ import pytest
 from mamtp.training.evaluate import checkpoint_info, load_policy
 
 from mamtp.cli import resolve_policy
+from mamtp.experiments.stats import sample_std as seed_std
+from mamtp.experiments.stats import wilson
 from mamtp.studies import fixed_path_transfer as fpt
-from mamtp.studies.intervals import seed_std, wilson
 from mamtp_mj.evaluation.episodes import evaluate_2d
 from mamtp_mj.task import task_from_dict
 
@@ -44,7 +45,7 @@ def test_the_study_evaluates_each_checkpoint_on_its_task_with_the_path_changed(t
     expect = evaluate_2d(task, load_policy(ck, task), 3, seed=0)  # the same evaluation
     assert row["success_rate"] == expect["success_rate"] and row["episodes"] == 3
     assert row["mean_steps_success"] == expect["mean_steps_success"]
-    assert row["success_wilson"] == list(wilson(expect["success_rate"], 3))
+    assert row["success_wilson"] == list(wilson(expect["success_rate"] * 3, 3))
     group = next(g for g in data["summary"] if g["path"] == "concentric" and g["policy"] == "learned")
     assert group["success_std"] == seed_std([r["success_rate"] for r in learned
                                              if r["path"] == "concentric"])
