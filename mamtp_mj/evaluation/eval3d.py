@@ -1,8 +1,8 @@
 """MuJoCo evaluation: many Pursuit3D episodes, in this process or in forked worker processes.
 
 Episode ``e`` of seed ``s`` starts as episode ``e`` of the 2D evaluation (:func:`episode_seed`),
-so the same seeds fly the same starts in 2D and 3D. Each worker flies a contiguous chunk of the
-episode ids, a batch of them at a time in one batched Pursuit3D. Every episode's record is the
+so the same seeds fly the same starts in 2D and 3D. Each worker takes the next episode id not
+yet taken whenever one of the slots of its batched Pursuit3D is free. Every episode's record is the
 same whichever process runs it and whatever the batch size.
 """
 
@@ -62,22 +62,38 @@ def run_episodes_3d_ids(task: TaskConfig, policy: Policy, ids: Sequence[int], se
     the arenas' physics steps share this many threads (the same records).
     """
     ids = list(ids)
-    if not ids:
-        return []
-    b = max(1, min(DEFAULT_BATCH if batch is None else int(batch), len(ids)))
-    env = Pursuit3D(task, sensors=sensors, sim=sim, num_envs=b, threads=threads)
+    queue = ids[::-1]
+    records = _run_claimed(task, policy, lambda: queue.pop() if queue else None, seed, sensors,
+                           sim, progress, batch, threads)
+    return [records[e] for e in ids]
+
+
+def _run_claimed(task: TaskConfig, policy: Policy, claim: Callable[[], int | None], seed: int,
+                 sensors: str, sim: SimConfig | None, progress: Callable[[int], None] | None,
+                 batch: int | None, threads: int) -> dict[int, dict[str, Any]]:
+    """Fly the episodes that ``claim()`` hands out (an episode id, None when there are no
+    more), ``batch`` slots at a time; their records by episode id."""
+    first = []
+    for _ in range(DEFAULT_BATCH if batch is None else int(batch)):
+        e = claim()
+        if e is None:
+            break
+        first.append(e)
+    if not first:
+        return {}
+    env = Pursuit3D(task, sensors=sensors, sim=sim, num_envs=len(first), threads=threads)
     try:
-        return _fly_episodes(env, task, policy, ids, seed, progress)
+        return _fly_episodes(env, task, policy, first, claim, seed, progress)
     finally:
         env.close()
 
 
-def _fly_episodes(env: Pursuit3D, task: TaskConfig, policy: Policy, ids: list[int], seed: int,
-                  progress: Callable[[int], None] | None) -> list[dict[str, Any]]:
-    """The loop of :func:`run_episodes_3d_ids` over a built environment of B slots."""
+def _fly_episodes(env: Pursuit3D, task: TaskConfig, policy: Policy, first: list[int],
+                  claim: Callable[[], int | None], seed: int,
+                  progress: Callable[[int], None] | None) -> dict[int, dict[str, Any]]:
+    """The loop of :func:`_run_claimed` over a built environment of B slots."""
     b = env.num_envs
-    slot_ep = list(ids[:b])
-    queue = ids[b:][::-1]
+    slot_ep = list(first)
     obs = env.reset(seed=[episode_seed(seed, e) for e in slot_ep])
     alt: list[list[float]] = [[] for _ in range(b)]
     track: list[list[float]] = [[] for _ in range(b)]
@@ -104,29 +120,41 @@ def _fly_episodes(env: Pursuit3D, task: TaskConfig, policy: Policy, ids: list[in
             alt[k], track[k] = [], []
             if progress is not None:
                 progress(1)
-            if queue:
-                slot_ep[k] = queue.pop()
+            nxt = claim()
+            if nxt is not None:
+                slot_ep[k] = nxt
                 restart.append(int(k))
-                seeds.append(episode_seed(seed, slot_ep[k]))
+                seeds.append(episode_seed(seed, nxt))
         if restart:
             obs = env.reset_envs(restart, seeds)
-    return [records[e] for e in ids]
+    return records
 
 
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_run(chunk: Sequence[int]) -> list[dict[str, Any]]:
-    """A chunk of episodes in a worker process (forked: the policy is inherited, not pickled)."""
+def _worker_run(_: int) -> list[dict[str, Any]]:
+    """One worker process (forked: the policy is inherited, not pickled): it claims the next
+    unclaimed episode of the shared list whenever a slot is free, so every worker stays busy
+    to the end; an episode's record does not depend on which worker flies it."""
     w = _WORKER
-    done = w["done"]
+    done, claimed, ids = w["done"], w["claimed"], w["ids"]
 
     def count(k: int) -> None:
         with done.get_lock():
             done.value += k
 
-    return run_episodes_3d_ids(w["task"], w["policy"], chunk, w["seed"], w["sensors"], w["sim"],
-                               progress=count, batch=w["batch"], threads=w["threads"])
+    def claim() -> int | None:
+        with claimed.get_lock():
+            i = claimed.value
+            if i >= len(ids):
+                return None
+            claimed.value = i + 1
+        return ids[i]
+
+    records = _run_claimed(w["task"], w["policy"], claim, w["seed"], w["sensors"], w["sim"],
+                           count, w["batch"], w["threads"])
+    return list(records.values())
 
 
 def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
@@ -136,7 +164,7 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     """Evaluate ``policy`` for ``episodes`` MuJoCo episodes (the 2D evaluation's episode seeds).
 
     ``workers`` processes share the episodes (default: one per CPU core, at most 4; 1 runs
-    in this process), each a contiguous chunk of episode ids flown ``batch`` at a time
+    in this process), each taking the next episode whenever one of its ``batch`` slots is free
     (default ``DEFAULT_BATCH``) in one batched ``Pursuit3D`` whose physics steps share
     ``threads`` threads (default: the cores the processes leave, at least 1); every
     episode's result is the same whichever process runs it, whatever the batch and threads.
@@ -189,17 +217,16 @@ def _print_estimate(task: TaskConfig, episodes: int, workers: int) -> None:
 def _in_workers(task: TaskConfig, policy: Policy, ids: list[int], seed: int, sensors: str,
                 sim: SimConfig | None, batch: int | None, threads: int, workers: int,
                 bar: Any) -> list[dict[str, Any]]:
-    """The episodes ``ids`` in ``workers`` forked processes, a contiguous chunk each; the bar
-    follows the episodes as they end in any worker (a shared counter)."""
+    """The episodes ``ids`` in ``workers`` forked processes, each claiming the next episode
+    when a slot is free (a shared counter); the bar follows the episodes as they end."""
     ctx = mp.get_context("fork")
-    done = ctx.Value("i", 0)
+    done, claimed = ctx.Value("i", 0), ctx.Value("i", 0)
     _WORKER.clear()
     _WORKER.update(task=task, policy=policy, seed=seed, sensors=sensors, sim=sim, batch=batch,
-                   threads=threads, done=done)
-    chunks = [[int(e) for e in c] for c in np.array_split(np.array(ids), workers) if len(c)]
+                   threads=threads, done=done, claimed=claimed, ids=list(ids))
     try:
         with ctx.Pool(workers) as pool:
-            result = pool.map_async(_worker_run, chunks)
+            result = pool.map_async(_worker_run, range(workers))
             while not result.ready():
                 result.wait(0.5)
                 if bar is not None:
