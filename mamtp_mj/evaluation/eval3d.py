@@ -166,7 +166,8 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     ``workers`` processes share the episodes (default: one per CPU core, at most 4; 1 runs
     in this process), each taking the next episode whenever one of its ``batch`` slots is free
     (default ``DEFAULT_BATCH``) in one batched ``Pursuit3D`` whose physics steps share
-    ``threads`` threads (default: the cores the processes leave, at least 1); every
+    ``threads`` threads (default: with ``workers`` left out, the cores the processes leave,
+    at least 1; with ``workers`` given, 1); every
     episode's result is the same whichever process runs it, whatever the batch and threads.
     With ``progress``, an evaluation estimated above ``ESTIMATE_ABOVE_S`` prints its estimate
     first (stderr), and a bar shows the episodes as they end.
@@ -178,12 +179,14 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     if threads is not None and int(threads) < 1:
         raise ValueError(f"threads={threads} is not allowed: must be at least 1")
     cores = os.cpu_count() or 1
+    chosen = workers is not None  # a caller's count (a Ray unit's one core): no extra threads
     if workers is None:
         workers = max(1, min(4, cores, episodes))
     workers = max(1, min(workers, episodes))
     if "fork" not in mp.get_all_start_methods():
         workers = 1
-    threads = max(1, cores // workers) if threads is None else int(threads)
+    if threads is None:
+        threads = 1 if chosen else max(1, cores // workers)
     if progress:
         _print_estimate(task, episodes, workers)
     ids = list(range(episodes))
