@@ -191,6 +191,9 @@ def physics_fraction(task, policy, batch: int, policy_steps: int, repeats: int =
     return best_eval / best_bare, best_eval, best_bare
 
 
+EPISODES = {"3v3": 64, "9v9": 32}  # bench_eval3d's episodes per team (eval3d_episodes_per_s_*)
+
+
 def _physics_per_step(task) -> int:
     from mamtp_mj.sim3d.quadrotors import SimConfig
 
@@ -218,7 +221,7 @@ def bench_eval3d(policy_steps: int = 150, batches: tuple[int, ...] = (1, 4, 16, 
     fraction with the physics on two threads; ``eval3d_policy_steps_per_s_3v3_b{B}`` and
     ``eval3d_batch_speedup_b16`` as before; ``eval3d_episodes_per_s_{3v3,9v9}``: episodes of
     ``run_episodes_3d_ids`` per second at the best B, one process, one thread (``episodes``
-    per team; default two batches at 3v3, one at 9v9)."""
+    per team; default ``EPISODES``)."""
     from mamtp_mj.evaluation.eval3d import run_episodes_3d_ids
 
     out: dict[str, float] = {}
@@ -236,7 +239,7 @@ def bench_eval3d(policy_steps: int = 150, batches: tuple[int, ...] = (1, 4, 16, 
         out[f"eval3d_best_batch_{tag}"] = best
         out[f"eval3d_physics_fraction_{tag}_threads2"] = physics_fraction(
             task, policy, best, max(4, steps // best), threads=2)[0]
-        count = (episodes or {}).get(tag, best * (2 if tag == "3v3" else 1))
+        count = (episodes or {}).get(tag, EPISODES[tag])
         start = time.perf_counter()
         run_episodes_3d_ids(task, policy, range(count), seed=0, batch=best)
         out[f"eval3d_episodes_per_s_{tag}"] = count / (time.perf_counter() - start)
