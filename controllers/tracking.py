@@ -33,7 +33,6 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -299,23 +298,12 @@ def compile_function(f: ca.Function, flags: tuple[str, ...] = ("-O3",)) -> ca.Fu
 
 def rows_function(f: ca.Function, lib: Path) -> Callable[..., None]:
     """The rows wrapper of ``f`` in its compiled library ``lib`` as a ctypes function ``(n,
-    rows, x, cmd, out0, out1)`` taking numpy arrays (``rows`` int32, or None for all)."""
+    rows, x, cmd, out0, out1)`` of raw addresses (``arr.ctypes.data``: C-contiguous int32
+    rows, or None for all; float64 arrays), unchecked: the caller owns the buffers."""
     fn = getattr(ctypes.CDLL(str(lib)), f"{f.name()}_rows")
-    array = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-    rows = np.ctypeslib.ndpointer(dtype=np.int32, flags="C_CONTIGUOUS")
-    fn.argtypes = [ctypes.c_int, _optional(rows), array, array, array, array]
+    fn.argtypes = [ctypes.c_int, *[ctypes.c_void_p] * 5]
     fn.restype = None
     return fn
-
-
-def _optional(pointer: Any) -> type:
-    """A ctypes argument type that also takes None (NULL)."""
-    class Optional(pointer):  # type: ignore[misc, valid-type]
-        @classmethod
-        def from_param(cls, obj: Any) -> Any:
-            return None if obj is None else pointer.from_param(obj)
-
-    return Optional
 
 
 @dataclass
@@ -328,6 +316,12 @@ class _Batch:
     cmd: np.ndarray
     thrust: np.ndarray
     ref: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def addresses(self) -> tuple[int, int, int, int]:
+        """The raw addresses of state, cmd, thrust and ref (fixed for the batch's life)."""
+        return (self.state.ctypes.data, self.cmd.ctypes.data, self.thrust.ctypes.data,
+                self.ref.ctypes.data)
 
 
 class TrackingController:
@@ -434,7 +428,7 @@ class TrackingController:
             c[:, 11:15] = b.ref[:, 2:6]
         else:
             rows = np.ascontiguousarray(rows, dtype=np.int32)
-            self._rows_fn(len(rows), rows, b.state, b.cmd, b.thrust, b.ref)
+            self._rows_fn(len(rows), rows.ctypes.data, *b.addresses)
             c[rows, 7:9] = b.ref[rows, 0:2]
             c[rows, 11:15] = b.ref[rows, 2:6]
         return b.thrust
@@ -444,7 +438,7 @@ class TrackingController:
         if self._rows_fn is None:
             b.eval()
         else:
-            self._rows_fn(b.n, None, b.state, b.cmd, b.thrust, b.ref)
+            self._rows_fn(b.n, None, *b.addresses)
 
     def thrusts_packed(self, state: np.ndarray, cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lowest-overhead call: ``state`` [N, 13] and ``cmd`` [N, 15] (layout in the module
