@@ -246,6 +246,21 @@ def tail_start(trace: dict[str, Any]) -> int | None:
     return int(one[0]) if one.size else None
 
 
+def identify_lag(traces: Sequence[dict[str, Any]], dt: float) -> dict[str, float]:
+    """The first-order lag that best maps the pursuers' 2D velocity commands onto their true
+    velocities over 3D traces, ``v_{k+1} = v_k + a (v_cmd_k - v_k)`` by least squares:
+    ``{"alpha": a, "tau": -dt / ln(1 - a) (s), "rms": the fit's residual (m/s),
+    "rms_instant": the residual of the 2D model's instant answer, a = 1 (m/s)}``."""
+    v0, v1, c = (np.concatenate([tr[key][i:j] for tr in traces]) for key, i, j in (
+        ("p_vel", 0, -1), ("p_vel", 1, None), ("v_cmd", 0, None)))
+    gap, move = c - v0, v1 - v0
+    alpha = float((gap * move).sum() / max(float((gap * gap).sum()), 1e-12))
+    tau = -dt / np.log(1.0 - alpha) if 0.0 < alpha < 1.0 else (0.0 if alpha >= 1.0 else np.inf)
+    rms = float(np.sqrt(np.mean(np.sum((move - alpha * gap) ** 2, axis=-1))))
+    rms1 = float(np.sqrt(np.mean(np.sum((v1 - c) ** 2, axis=-1))))
+    return {"alpha": alpha, "tau": float(tau), "rms": rms, "rms_instant": rms1}
+
+
 # ---- the tail of a chase ----
 def tail_stats(trace: dict[str, Any], task: TaskConfig) -> dict[str, float | None]:
     """Over the steps with one evader left (the tail): the nearest pursuer's mean distance to
@@ -330,6 +345,7 @@ def study_policy(name: str, checkpoint: str, episodes: int, seed: int, sensors: 
     return {"name": name, "policy": what, "task": {k: fields[k] for k in (
         "n_pursuers", "n_evaders", "relative_speed", "allocation", "observe_rates", "max_steps")},
         "episodes": rows, "lost": lost, "summary": summarize(rows),
+        "lag_fit": identify_lag(three, task.dt),
         "example": _example(two, three, lost[0]) if lost else None}
 
 

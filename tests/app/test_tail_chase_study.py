@@ -123,7 +123,7 @@ def test_the_study_writes_its_json_table_and_plot(tmp_path):
     assert {"parting", "first", "steps", "open_loop_parting", "action_changed_by_estimate",
             "lag_p", "tail_2d", "tail_3d"} <= set(row)
     assert row["steps_3d"] == 6 and row["outcome_3d"] == "timeout"
-    assert set(p["summary"]) == {"lost", "kept"}
+    assert set(p["summary"]) == {"lost", "kept"} and {"alpha", "tau"} <= set(p["lag_fit"])
     assert "| runs part (step) |" in (out / "tail_chase.md").read_text()
     assert (out / "tail_chase.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [q.name for q in out.iterdir() if q.name.startswith(".")]
@@ -150,3 +150,16 @@ def test_the_2d_model_restarted_from_its_own_state_flies_the_same_end():
         for k in (0, 7, tr["steps"] - 1):
             again = tc.restart_2d(task, policy, tr, k, seed)
             assert again == {"outcome": tr["outcome"], "steps": tr["steps"] - k}
+
+
+@given(alpha=st.floats(0.05, 0.95), seed=st.integers(0, 100))
+@settings(max_examples=30, deadline=None)
+def test_the_lag_fit_recovers_a_first_order_lag(alpha, seed):
+    rng = np.random.default_rng(seed)
+    cmd = rng.normal(size=(40, 3, 2))
+    vel = np.zeros((41, 3, 2))
+    for k in range(40):
+        vel[k + 1] = vel[k] + alpha * (cmd[k] - vel[k])
+    fit = tc.identify_lag([{"p_vel": vel, "v_cmd": cmd}], 0.1)
+    assert fit["alpha"] == pytest.approx(alpha, rel=1e-9) and fit["rms"] < 1e-9
+    assert fit["tau"] == pytest.approx(-0.1 / np.log(1 - alpha), rel=1e-9)
