@@ -53,6 +53,8 @@ HOLD = 5
 PART_ON = ("p_pos", "e_pos", "assignment")  # the runs part when one of these parts
 TRACE_KEYS = ("obs", "eta", "action", "p_head", "v_cmd", "p_pos", "p_vel", "p_est", "e_pos", "e_est",
               "e_alive", "assignment", "dist")
+TAIL_KEYS = ("tail_steps", "tail_distance", "closing_speed", "speed", "turn_lag", "chatter",
+             "action_rms")
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
@@ -265,13 +267,13 @@ def identify_lag(traces: Sequence[dict[str, Any]], dt: float) -> dict[str, float
 def tail_stats(trace: dict[str, Any], task: TaskConfig) -> dict[str, float | None]:
     """Over the steps with one evader left (the tail): the nearest pursuer's mean distance to
     it (m) and closing speed (m/s), the pursuers' mean true speed (m/s), the mean angle between
-    the true and the commanded velocity (rad: the quads' lag in turning) and the share of steps
-    whose action flips sign at |a| > 0.5 (chatter). None without a tail."""
+    the true and the commanded velocity (rad: the quads' lag in turning), the share of steps
+    whose action flips sign at |a| > 0.5 (chatter) and the actions' RMS (weaving: a turn
+    oscillation slower than one step shows here, not in the chatter). None without a tail."""
     alive = trace["e_alive"][1:]  # after each step
     tail = np.flatnonzero(alive.sum(axis=1) == 1)
     if tail.size < 2:
-        return {k: None for k in ("tail_steps", "tail_distance", "closing_speed", "speed",
-                                  "turn_lag", "chatter")}
+        return {k: None for k in TAIL_KEYS}
     last = alive[tail].argmax(axis=1)
     d = norm2(trace["e_pos"][tail + 1, last][:, None] - trace["p_pos"][tail + 1]).min(axis=1)
     v, c = trace["p_vel"][tail + 1], trace["v_cmd"][tail]
@@ -281,7 +283,7 @@ def tail_stats(trace: dict[str, Any], task: TaskConfig) -> dict[str, float | Non
     return {"tail_steps": int(tail.size), "tail_distance": float(d.mean()),
             "closing_speed": float(-np.diff(d).mean() / task.dt),
             "speed": float(norm2(v).mean()), "turn_lag": float(np.arccos(np.clip(cos, -1, 1)).mean()),
-            "chatter": float(flips.mean())}
+            "chatter": float(flips.mean()), "action_rms": float(np.sqrt(np.mean(a * a)))}
 
 
 def episode_analysis(two: dict[str, Any], three: dict[str, Any], task: TaskConfig,
@@ -390,8 +392,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
                 "action_changed_tail", "tail_start_3d")},
             **_restarts(sel),
             **{f"{sim}_{k}": _mean([r[f"tail_{sim}"][k] for r in sel]) for sim in ("2d", "3d")
-               for k in ("tail_steps", "tail_distance", "closing_speed", "speed", "turn_lag",
-                         "chatter")},
+               for k in TAIL_KEYS},
         }
     return out
 
@@ -419,7 +420,8 @@ ROWS = (("episodes", "episodes", "{:.0f}"), ("runs part (step)", "parting", "{:.
         ("tail: closing speed 2D / 3D (m/s)", ("2d_closing_speed", "3d_closing_speed"), "{:.3f}"),
         ("tail: pursuer speed 2D / 3D (m/s)", ("2d_speed", "3d_speed"), "{:.2f}"),
         ("tail: true vs commanded velocity 2D / 3D (rad)", ("2d_turn_lag", "3d_turn_lag"), "{:.3f}"),
-        ("tail: chatter 2D / 3D", ("2d_chatter", "3d_chatter"), "{:.2f}"))
+        ("tail: chatter 2D / 3D", ("2d_chatter", "3d_chatter"), "{:.2f}"),
+        ("tail: action RMS 2D / 3D", ("2d_action_rms", "3d_action_rms"), "{:.2f}"))
 
 
 def _fmt(fmt: str, v: Any) -> str:
@@ -443,6 +445,10 @@ def table(result: dict[str, Any]) -> str:
             cells.append(" / ".join(_fmt(fmt, s[k]) for k in key) if isinstance(key, tuple)
                          else _fmt(fmt, s[key]))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += ["", "Lag fit over each policy's 3D traces (2D velocity command -> true velocity): "
+              + "; ".join(f"{p['name']} tau {p['lag_fit']['tau']:.3f} s, residual "
+                          f"{p['lag_fit']['rms']:.3f} m/s (instant answer "
+                          f"{p['lag_fit']['rms_instant']:.3f})" for p in result["policies"])]
     lines += ["", "What parts first (episodes; ties count for each):"]
     for p in result["policies"]:
         for g in ("lost", "kept"):

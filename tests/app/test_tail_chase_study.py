@@ -105,6 +105,7 @@ def test_tail_figures_of_a_hand_built_chase():
     assert s["tail_distance"] == pytest.approx(np.mean(2.0 - 0.1 * np.arange(1, t + 1)))
     assert s["speed"] == pytest.approx(1.0) and s["turn_lag"] == pytest.approx(0.0, abs=1e-6)
     assert s["chatter"] == pytest.approx(2 / 3)  # two of the three pursuers flip at every step
+    assert s["action_rms"] == pytest.approx(np.sqrt(2 / 3))
     alive[:, 1] = True  # two evaders left: no tail
     assert tc.tail_stats(trace, TASK)["tail_steps"] is None
 
