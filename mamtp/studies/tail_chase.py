@@ -166,7 +166,15 @@ def partings(two: dict[str, Any], three: dict[str, Any],
     part = [steps[k] for k in PART_ON if steps[k] is not None]
     seen = [s for s in steps.values() if s is not None]
     first = [k for k, s in steps.items() if seen and s == min(seen)]
-    return {"steps": steps, "parting": min(part) if part else None, "first": first}
+    return {"steps": steps, "parting": min(part) if part else None, "first": first,
+            "obs_first": first_entries(two["obs"], three["obs"], thresholds["obs"], hold)}
+
+
+def first_entries(a: np.ndarray, b: np.ndarray, threshold: float, hold: int) -> list[int]:
+    """The observation entries (indices of the last axis) that part first (ties together)."""
+    steps = [parting_step(a[..., j], b[..., j], threshold, "obs", hold) for j in range(a.shape[-1])]
+    seen = [s for s in steps if s is not None]
+    return [j for j, s in enumerate(steps) if seen and s == min(seen)]
 
 
 # ---- replays: the policy's part and the dynamics' part ----
@@ -378,11 +386,14 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for group, keep in (("lost", ("success", "timeout")), ("kept", ("success", "success"))):
         sel = [r for r in rows if (r["outcome_2d"], r["outcome_3d"]) == keep]
         firsts: dict[str, int] = {}
+        entries: dict[str, int] = {}
         for r in sel:
             for k in r["first"]:
                 firsts[k] = firsts.get(k, 0) + 1
+            for j in r["obs_first"]:
+                entries[str(j)] = entries.get(str(j), 0) + 1
         out[group] = {
-            "episodes": len(sel), "first_counts": firsts,
+            "episodes": len(sel), "first_counts": firsts, "obs_first_counts": entries,
             "parting": _mean([r["parting"] for r in sel]),
             "open_loop_parting": _mean([r["open_loop_parting"] for r in sel]),
             **{f"{k}_step": _mean([r["steps"][k] for r in sel]) for k in THRESHOLDS},
@@ -452,7 +463,8 @@ def table(result: dict[str, Any]) -> str:
     lines += ["", "What parts first (episodes; ties count for each):"]
     for p in result["policies"]:
         for g in ("lost", "kept"):
-            lines.append(f"- {p['name']} {g}: {p['summary'][g]['first_counts']}")
+            lines.append(f"- {p['name']} {g}: {p['summary'][g]['first_counts']}; observation "
+                         f"entries (index: episodes) {p['summary'][g]['obs_first_counts']}")
     lines += ["", "Policies: " + "; ".join(f"`{p['name']}` = {p['policy']} ({p['task']['allocation']}, "
                                          f"observe_rates {p['task']['observe_rates']})"
                                          for p in result["policies"])]

@@ -67,6 +67,9 @@ def test_partings_name_the_quantity_that_parts_first():
     part = tc.partings(two[0], three, hold=3)
     assert part["steps"]["action"] == 4 and part["steps"]["p_pos"] == 9
     assert part["first"] == ["action"] and part["parting"] == 9
+    three["obs"][6:, :, 2] += 1.0  # the last-turn entry of the observation, from step 6
+    three["obs"][8:, :, 3] += 1.0
+    assert tc.partings(two[0], three, hold=3)["obs_first"] == [2]
     assert tc.partings(two[0], two[0])["parting"] is None
 
 
