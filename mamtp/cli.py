@@ -23,6 +23,8 @@ from mamtp.refusal import no_new_folders_on_refusal
 from mamtp_mj.evaluation.scripted import SCRIPTED as SCRIPTED_POLICIES
 from mamtp_mj.evaluation.scripted import scripted_policy
 from mamtp_mj.files import check_output_dir, check_output_file
+from mamtp_mj.sim3d.safety import DEFAULT as DEFAULT_SAFETY
+from mamtp_mj.sim3d.safety import FILTERS as SAFETY_FILTERS
 from mamtp_mj.sim3d.sensors import PRESETS as SENSOR_PRESETS
 from mamtp_mj.task import TaskConfig, TaskError, load_task, parse_overrides, task_from_dict
 
@@ -76,6 +78,24 @@ def _add_sensor_arg(p: argparse.ArgumentParser, with_sim: bool = False) -> None:
     else:
         p.add_argument("--sensors", choices=SENSOR_PRESETS, default=DEFAULT_SENSORS,
                        help="MuJoCo sensor preset (docs/sensors.md)")
+
+
+def _add_safety_arg(p: argparse.ArgumentParser, with_sim: bool = False) -> None:
+    """``--safety off|NAME``: the pursuer-pursuer safety filter in MuJoCo (docs/safety.md)."""
+    p.add_argument("--safety", default=None, metavar="|".join(SAFETY_FILTERS),
+                   help=("MuJoCo safety filter between pursuers, docs/safety.md"
+                         + (", with --sim 3d only" if with_sim else "")
+                         + f" (none: {DEFAULT_SAFETY})"))
+
+
+def _safety(args: argparse.Namespace) -> str:
+    """The safety filter's name: refused with ``--sim 2d`` and when unknown (one line)."""
+    if getattr(args, "sim", "3d") == "2d" and args.safety is not None:
+        raise CliError(f"--safety {args.safety} is for --sim 3d: the 2D model has no quads")
+    name = DEFAULT_SAFETY if args.safety is None else args.safety
+    if name not in SAFETY_FILTERS:
+        raise CliError(f"--safety {name!r} is not allowed: one of {', '.join(SAFETY_FILTERS)}")
+    return name
 
 
 def _sensors(args: argparse.Namespace) -> str:
@@ -155,11 +175,11 @@ def format_table(rows: Sequence[tuple[str, Any]]) -> str:
 def cmd_eval(args: argparse.Namespace) -> int:
     from mamtp_mj.evaluation.report import REPORT_KEYS, evaluation_report
 
-    sensors = _sensors(args)
+    sensors, safety = _sensors(args), _safety(args)
     policy, task, what = _resolve(args)
     result = evaluation_report(task, policy, sim=args.sim, episodes=args.episodes, seed=args.seed,
                                sensors=sensors, policy_name=what, checkpoint=args.checkpoint,
-                               progress=not args.json)
+                               progress=not args.json, safety=safety)
     if args.json:
         _print_json(result)
     else:
@@ -216,10 +236,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_sim2sim(args: argparse.Namespace) -> int:
     from mamtp_mj.evaluation import sim2sim
 
+    safety = _safety(args)
     out = check_output_dir(args.out, "--out")
     policy, task, what = _resolve(args)
     result = sim2sim.compare(task, policy, args.episodes, seed=args.seed, sensors=args.sensors,
-                             progress=not args.json)
+                             progress=not args.json, safety=safety)
     result = {"policy": what, "task": task.to_dict(), **result}
     sim2sim.write_json(result, out / "sim2sim.json")
     sim2sim.bar_chart(result, out / "sim2sim.png")
@@ -227,7 +248,7 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
         _print_json(result)
     else:
         print(f"{what}: {describe_task(task)}, {args.episodes} episodes, seed {args.seed}, "
-              f"{args.sensors} sensors")
+              f"{args.sensors} sensors, safety {safety}")
         print(sim2sim.table(result))
         print(f"wrote {out / 'sim2sim.json'} and {out / 'sim2sim.png'}")
     return 0
@@ -238,7 +259,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if not args.out.endswith(".mp4"):
         raise CliError(f"--out {args.out!r} must name an .mp4 file")
-    sensors = _sensors(args)
+    sensors, safety = _sensors(args), _safety(args)
     check_output_file(args.out, "--out")
     policy, task, what = _resolve(args)
     if args.sim == "2d":
@@ -250,7 +271,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         try:
             path, outcome = render.record_and_render_3d(
                 task, policy, args.out, seed=args.seed, episode=args.episode, camera=args.camera,
-                sensors=sensors, progress=True)
+                sensors=sensors, progress=True, safety=safety)
         except RuntimeError as exc:
             raise CliError(str(exc)) from None
     print(f"wrote {path} ({what}, {args.sim}, seed {args.seed}, episode {args.episode}: {outcome})")
@@ -315,6 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--sim", choices=["2d", "3d"], default="2d",
                     help="the 2D model or MuJoCo")
     _add_sensor_arg(ev, with_sim=True)
+    _add_safety_arg(ev, with_sim=True)
     ev.add_argument("--episodes", type=positive_int, default=100, help="number of episodes")
     ev.add_argument("--seed", type=seed_int, default=0, help="evaluation seed (episode k of seed s "
                                                           "is the same start in 2D and 3D)")
@@ -358,6 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--episodes", type=positive_int, default=20, help="episodes in each sim")
     ss.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
     _add_sensor_arg(ss)
+    _add_safety_arg(ss)
     ss.add_argument("--out", metavar="DIR", default="runs/sim2sim",
                     help="folder for sim2sim.json and sim2sim.png")
     ss.add_argument("--json", action="store_true", help="print one JSON object")
@@ -376,6 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     re_.add_argument("--seed", type=seed_int, default=0, help="evaluation seed")
     re_.add_argument("--episode", type=seed_int, default=0, help="episode index of that seed")
     _add_sensor_arg(re_, with_sim=True)
+    _add_safety_arg(re_, with_sim=True)
     _add_task_args(re_)
     re_.set_defaults(func=cmd_render)
 

@@ -103,7 +103,8 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     ``workers`` processes share the episodes (default: one per CPU core, at most 4; 1 runs
     in this process), each a contiguous chunk of episode ids flown ``batch`` at a time
     (default ``DEFAULT_BATCH``) in one batched ``Pursuit3D``; every episode's result is the
-    same whichever process runs it and whatever the batch.
+    same whichever process runs it and whatever the batch. The summary names the safety
+    filter (``safety``, of ``sim``).
     """
     if episodes < 1:
         raise ValueError(f"episodes={episodes} is not allowed: must be at least 1")
@@ -140,4 +141,4 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     finally:
         if bar is not None:
             bar.close()
-    return summarize_3d(records)
+    return {**summarize_3d(records), "safety": (sim or SimConfig()).safety}

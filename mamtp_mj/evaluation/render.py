@@ -293,21 +293,23 @@ def _caption_on(frame: np.ndarray, text: str) -> np.ndarray:
 
 def record_and_render_3d(task, policy, out: str | Path, seed: int = 0, episode: int = 0,
                          camera: str = "top", sensors: str = "rtk", fps: float = 30.0,
-                         size: tuple[int, int] = (640, 480), progress: bool = False
-                         ) -> tuple[Path, str]:
-    """Fly episode ``episode`` of seed ``seed`` in MuJoCo and write its video; returns
-    (path, outcome). ``progress``: a bar over the policy steps (software rendering takes
-    about a second per simulated second on a CPU)."""
+                         size: tuple[int, int] = (640, 480), progress: bool = False,
+                         safety: str | None = None) -> tuple[Path, str]:
+    """Fly episode ``episode`` of seed ``seed`` in MuJoCo (safety filter ``safety``, default
+    :data:`mamtp_mj.sim3d.safety.DEFAULT`) and write its video; returns (path, outcome).
+    ``progress``: a bar over the policy steps (software rendering takes about a second per
+    simulated second on a CPU)."""
     check_gl()
     from tqdm import tqdm
 
     from mamtp_mj.evaluation.episodes import episode_seed
     from mamtp_mj.rules.events import OUTCOME_NAMES, Outcome
-    from mamtp_mj.sim3d.pursuit3d import Pursuit3D
+    from mamtp_mj.sim3d.pursuit3d import Pursuit3D, SimConfig
 
+    sim = None if safety is None else SimConfig(safety=safety)
     with video_writer(out, fps) as append:
         video = MujocoVideo(camera=camera, fps=fps, size=size, sink=append)
-        env = Pursuit3D(task, sensors=sensors, frame_hook=video)
+        env = Pursuit3D(task, sensors=sensors, sim=sim, frame_hook=video)
         obs = env.reset(seed=[episode_seed(seed, episode)])
         video(env)
         outcome = "running"

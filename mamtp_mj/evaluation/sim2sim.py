@@ -17,12 +17,17 @@ COMPARED = ("success_rate", "mean_steps_success", "collision_rate", "timeout_rat
 
 
 def compare(task: TaskConfig, policy: Callable, episodes: int, seed: int = 0,
-            sensors: str = "rtk", progress: bool = False) -> dict[str, Any]:
-    """``{"2d": eval JSON, "3d": eval JSON, "diff": 3d - 2d for the compared keys}``."""
+            sensors: str = "rtk", progress: bool = False, safety: str | None = None
+            ) -> dict[str, Any]:
+    """``{"2d": eval JSON, "3d": eval JSON, "diff": 3d - 2d for the compared keys}``; MuJoCo
+    with the safety filter ``safety`` (default :data:`mamtp_mj.sim3d.safety.DEFAULT`)."""
     from mamtp_mj.evaluation.eval3d import evaluate_3d
+    from mamtp_mj.sim3d.quadrotors import SimConfig
 
     two = evaluate_2d(task, policy, episodes, seed=seed, progress=progress)
-    three = evaluate_3d(task, policy, episodes, seed=seed, sensors=sensors, progress=progress)
+    sim = SimConfig() if safety is None else SimConfig(safety=safety)
+    three = evaluate_3d(task, policy, episodes, seed=seed, sensors=sensors, progress=progress,
+                        sim=sim)
     diff = {}
     for key in COMPARED:
         a, b = two.get(key), three.get(key)
@@ -30,8 +35,8 @@ def compare(task: TaskConfig, policy: Callable, episodes: int, seed: int = 0,
     if two.get("mean_steps_success") and three.get("mean_steps_success"):
         diff["mean_steps_success_relative"] = (three["mean_steps_success"] /
                                                two["mean_steps_success"] - 1.0)
-    return {"episodes": episodes, "seed": seed, "sensors": sensors, "2d": two, "3d": three,
-            "diff": diff}
+    return {"episodes": episodes, "seed": seed, "sensors": sensors, "safety": sim.safety,
+            "2d": two, "3d": three, "diff": diff}
 
 
 def table(result: dict[str, Any]) -> str:

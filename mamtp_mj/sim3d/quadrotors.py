@@ -27,6 +27,8 @@ from mamtp_mj.rules.events import gather_targets
 from mamtp_mj.rules.motion import clamp_to_arena, pursuer_velocity, step_heading
 from mamtp_mj.sim3d.commands import CommandChain
 from mamtp_mj.sim3d.estimator import Navigator
+from mamtp_mj.sim3d.safety import DEFAULT as DEFAULT_SAFETY
+from mamtp_mj.sim3d.safety import check_name, make_filter
 from mamtp_mj.sim3d.scene import Scene, build_scene
 from mamtp_mj.sim3d.sensors import PRESETS, ArenaViews, TruthReader, sensor_preset
 from mamtp_mj.task import TaskConfig
@@ -50,6 +52,7 @@ class SimConfig:
     apf_lead: float = 0.1  # s: pursuers repel each other from their positions predicted this far
     crash_tilt_deg: float = 75.0  # a body z-axis tilted more than this is a flip
     crash_altitude_error: float = 1.0  # m from the flight altitude: loss of altitude
+    safety: str = DEFAULT_SAFETY  # pursuer-pursuer safety filter (mamtp_mj.sim3d.safety): off|cbf
 
     def __post_init__(self) -> None:
         if not (self.physics_timestep > 0 and math.isfinite(self.physics_timestep)):
@@ -67,6 +70,7 @@ class SimConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r}: must be >= 0 s")
         if not self.crash_altitude_error > 0:
             raise ValueError(f"crash_altitude_error={self.crash_altitude_error!r}: must be > 0 m")
+        check_name(self.safety)
 
 
 class Quadrotors:
@@ -127,6 +131,7 @@ class Quadrotors:
         self._ctrl_all = np.zeros((nb, self.model.nu))
         self.commands = CommandChain(self.task, sim.border_brake, sim.border_lag,
                                      sim.turn_ff_tau, sim.evader_ff_tau, nb)
+        self.safety = make_filter(sim.safety, self.task)  # None: off
 
     def _make_evaders_intangible(self) -> None:
         # In the rules a capture (D_cap = 0.35 m) precedes any contact (0.2 m), but inside one
@@ -256,6 +261,8 @@ class Quadrotors:
         est_v = self.navigator.state[:, 7:9].reshape(nb, -1, 2)[:, :n]
         v_p = pursuer_velocity(est_p, head1, gather_targets(est_e, frame.assignment), task,
                                frame.has_target(), repulse_pos=est_p + self.sim.apf_lead * est_v)
+        if self.safety is not None:  # the commanded velocity, minimally changed to keep apart
+            v_p = self.safety(est_p, est_v, v_p)
         ref = self.controller.reference
         ref = true0[..., :2] if ref is None else ref.reshape(nb, -1, 2)
         ref_p, ref_e = ref[:, :n], ref[:, n:]

@@ -1,0 +1,159 @@
+"""Safety layer of the MuJoCo command chain (beyond the paper; docs/safety.md).
+
+A filter keeps every pair of pursuer quads apart by ``distance`` (the collision distance plus a
+margin), from the *estimated* states, whatever the policy commands, by the smallest change to
+each pursuer's commanded velocity. It runs once per policy step, on the 2D velocity that the
+controller both tracks and integrates into its reference (so the position loop moves with it).
+
+``cbf``: the safety barrier certificate of double integrators (Wang, Ames, Egerstedt 2017).
+Each quad is modelled as v' = u, its acceleration u = (v_cmd - v) / tau reached through the
+velocity loop (time constant ``tau``), braking at ``brake`` (m/s^2). For the pair (i, j), with
+dp = p_i - p_j, d = |dp|, n = dp / d, dv = v_i - v_j, d' = n . dv:
+
+    h = sqrt(2 (2 brake) (d - distance)) + d'        (>= 0: the pair can still stop in time)
+    h' >= -gamma h  <=>  n . (u_i - u_j) >= -beta,
+    beta = gamma h + 2 brake d' / sqrt(2 (2 brake) (d - distance)) + (|dv|^2 - d'^2) / d.
+
+Each quad takes half of every pair constraint (n . u_i >= -beta / 2; the other the mirror
+image), which in its velocity command is one half-plane. Its command is projected exactly onto
+the intersection of its half-planes: in the plane the projection lies on at most two of their
+edges, so every candidate (the command, its projection onto each edge, each pair of edges'
+corner) is formed at once, over all arenas and quads, and the nearest feasible one is kept.
+Where none is feasible the quad brakes (command 0 m/s). Pairs farther apart than ``reach`` m
+are ignored, and a quad whose half-planes all hold keeps its command bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from mamtp_mj.task import TaskConfig
+
+SafetyFilter = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+_TOL = 1e-9  # m/s: a half-plane holds within this (the corners and edges are computed)
+
+
+@dataclass(frozen=True)
+class CbfParams:
+    """Parameters of the ``cbf`` filter (m, s, m/s^2, 1/s)."""
+
+    distance: float = 0.30  # m: kept between two pursuers' centres (body_diameter 0.2 + 0.1)
+    brake: float = 1.0  # m/s^2: deceleration each quad is assumed to manage
+    gamma: float = 2.0  # 1/s: how fast h may fall toward 0 (h' >= -gamma h)
+    tau: float = 0.3  # s: the velocity loop's time constant (u = (v_cmd - v) / tau)
+    reach: float = 1.5  # m: pairs farther apart are never constrained
+
+    def __post_init__(self) -> None:
+        for name in ("distance", "brake", "gamma", "tau"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"cbf {name}={getattr(self, name)!r} is not allowed: must be > 0")
+        if not self.reach > self.distance:
+            raise ValueError(f"cbf reach={self.reach!r} is not allowed: must exceed distance "
+                             f"{self.distance}")
+
+
+def barrier(pos: np.ndarray, vel: np.ndarray, p: CbfParams) -> np.ndarray:
+    """h [..., n, n] (m/s) of every pair (inf on the diagonal): h >= 0 where the pair, braking
+    at ``brake`` each, still stops ``distance`` apart; negative inside ``distance``."""
+    dp = pos[..., :, None, :] - pos[..., None, :, :]
+    dv = vel[..., :, None, :] - vel[..., None, :, :]
+    d = np.sqrt(np.sum(dp * dp, axis=-1))
+    eye = np.eye(pos.shape[-2], dtype=bool)
+    safe_d = np.where(eye, 1.0, d)
+    closing = np.sum(dp * dv, axis=-1) / safe_d
+    gap = safe_d - p.distance
+    h = np.sign(gap) * np.sqrt(4.0 * p.brake * np.abs(gap)) + closing
+    return np.where(eye, np.inf, h)
+
+
+def half_planes(pos: np.ndarray, vel: np.ndarray, p: CbfParams
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each quad's half of every pair constraint as a half-plane of its velocity command
+    ``g . v_cmd <= c``: returns ``g`` [..., n, n, 2] (row i, column j: the pair (i, j); unit
+    vectors), ``c`` [..., n, n] m/s and the mask [..., n, n] of the constrained pairs
+    (near, i != j). ``pos``, ``vel`` [..., n, 2]: estimated positions (m), velocities (m/s)."""
+    dp = pos[..., :, None, :] - pos[..., None, :, :]
+    dv = vel[..., :, None, :] - vel[..., None, :, :]
+    d = np.sqrt(np.sum(dp * dp, axis=-1))
+    n_quads = pos.shape[-2]
+    near = (d < p.reach) & ~np.eye(n_quads, dtype=bool)
+    safe_d = np.where(near, d, 1.0)
+    unit = dp / safe_d[..., None]
+    closing = np.sum(unit * dv, axis=-1)  # d' (m/s), < 0 when approaching
+    room = np.sqrt(4.0 * p.brake * np.maximum(safe_d - p.distance, 1e-4))
+    h = room + closing
+    beta = (p.gamma * h + 2.0 * p.brake * closing / room
+            + (np.sum(dv * dv, axis=-1) - closing**2) / safe_d)
+    # n . (v_cmd - v) / tau >= -beta / 2  <=>  -n . v_cmd <= tau beta / 2 - n . v
+    c = 0.5 * p.tau * beta - np.sum(unit * vel[..., :, None, :], axis=-1)
+    return -unit, np.where(near, c, 1.0), near
+
+
+def project_half_planes(x: np.ndarray, g: np.ndarray, c: np.ndarray, mask: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Euclidean projection of each point ``x`` [..., 2] onto {y : g_k . y <= c_k for the k in
+    ``mask``}; ``g`` [..., K, 2] unit vectors, ``c``, ``mask`` [..., K]. Returns the projection
+    (``x`` itself, bit for bit, where every half-plane holds) and ``feasible`` [...]; where the
+    set is empty the point is returned unchanged and ``feasible`` is False."""
+    def holds(y: np.ndarray) -> np.ndarray:  # y [..., C, 2] -> [..., C]
+        slack = np.einsum("...ck,...jk->...cj", y, g) - c[..., None, :]
+        return np.all((slack <= _TOL) | ~mask[..., None, :], axis=-1)
+
+    viol = np.sum(g * x[..., None, :], axis=-1) - c  # [..., K]
+    # one edge: x moved onto line k
+    edge = x[..., None, :] - np.maximum(viol, 0.0)[..., None] * g
+    # two edges: the corner of lines k and l (g_k . y = c_k, g_l . y = c_l)
+    gk, gl = g[..., :, None, :], g[..., None, :, :]
+    det = gk[..., 0] * gl[..., 1] - gk[..., 1] * gl[..., 0]
+    ok = (np.abs(det) > 1e-9) & mask[..., :, None] & mask[..., None, :]
+    sdet = np.where(ok, det, 1.0)
+    ck, cl = c[..., :, None], c[..., None, :]
+    corner = np.stack([(ck * gl[..., 1] - cl * gk[..., 1]) / sdet,
+                       (gk[..., 0] * cl - gl[..., 0] * ck) / sdet], axis=-1)
+    k = g.shape[-2]
+    cand = np.concatenate([edge, corner.reshape(*corner.shape[:-3], k * k, 2)], axis=-2)
+    valid = np.concatenate([mask & (viol > 0), ok.reshape(*ok.shape[:-2], k * k)], axis=-1)
+    valid &= holds(cand)
+    dist = np.where(valid, np.sum((cand - x[..., None, :]) ** 2, axis=-1), np.inf)
+    best = np.take_along_axis(cand, np.argmin(dist, axis=-1)[..., None, None], axis=-2)[..., 0, :]
+    inside = holds(x[..., None, :])[..., 0]
+    feasible = inside | valid.any(axis=-1)
+    return np.where((inside | ~feasible)[..., None], x, best), feasible
+
+
+def cbf_filter(params: CbfParams) -> SafetyFilter:
+    """The ``cbf`` filter: ``(pos, vel, cmd) -> cmd'``, each [..., n, 2] (m, m/s, m/s), over
+    any leading batch axes (arenas); an infeasible quad's command is 0 m/s (it brakes)."""
+    def apply(pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        g, c, near = half_planes(pos, vel, params)
+        out, feasible = project_half_planes(cmd, g, c, near)
+        return np.where(feasible[..., None], out, 0.0)
+
+    return apply
+
+
+def _off(task: TaskConfig) -> SafetyFilter | None:
+    return None
+
+
+def _cbf(task: TaskConfig) -> SafetyFilter:
+    return cbf_filter(CbfParams(distance=task.body_diameter + 0.1))
+
+
+FILTERS: dict[str, Callable[[TaskConfig], SafetyFilter | None]] = {"off": _off, "cbf": _cbf}
+DEFAULT = "cbf"
+
+
+def check_name(name: str) -> str:
+    """``name`` if it is a filter, else ValueError (one line naming it and the choices)."""
+    if name not in FILTERS:
+        raise ValueError(f"safety={name!r} is not allowed: one of {', '.join(FILTERS)}")
+    return name
+
+
+def make_filter(name: str, task: TaskConfig) -> SafetyFilter | None:
+    """The filter ``name`` for ``task`` (None for ``off``)."""
+    return FILTERS[check_name(name)](task)
