@@ -79,6 +79,8 @@ from mamtp.training.learners import Learner, LearnerError, learner
 from mamtp.training.ppo import PPO_FIELDS, PPO_TABLE, PPOConfig
 from mamtp_mj.config import ConfigError, Table
 from mamtp_mj.evaluation.scripted import Baseline  # the scripted baselines: one list of names
+from mamtp_mj.sim3d.safety import DEFAULT as DEFAULT_SAFETY
+from mamtp_mj.sim3d.safety import FILTERS as SAFETY_FILTERS
 from mamtp_mj.sim3d.sensors import SensorPreset
 from mamtp_mj.task import FIELD_NAMES, TaskConfig, parse_value
 
@@ -102,7 +104,9 @@ class SweepSettings:
     (:func:`mamtp.training.side_by_side.train_side_by_side`; the same runs, faster on a CPU).
     ``base``: a training TOML under ``[task]`` and ``[train]`` ("": none). ``evaluate_best``:
     evaluate ``policy_best.pt`` beside ``policy.pt``. ``snapshots``: the sims in which every
-    evaluated policy of a training (``snapshots/``) is also evaluated (curves over training)."""
+    evaluated policy of a training (``snapshots/``) is also evaluated (curves over training).
+    ``safety``: the MuJoCo safety filter between pursuers (``off`` or a name of
+    :data:`mamtp_mj.sim3d.safety.FILTERS`; docs/safety.md, beyond the paper)."""
 
     name: str = "sweep"
     seeds: tuple[int, ...] = (0,)
@@ -116,9 +120,12 @@ class SweepSettings:
     base: str = ""
     evaluate_best: bool = True
     snapshots: tuple[Sim, ...] = ()
+    safety: str = DEFAULT_SAFETY
 
     def __post_init__(self) -> None:
         SWEEP_TABLE.check_types(self)
+        SWEEP_TABLE.check(self, "safety", lambda v: v in SAFETY_FILTERS,
+                          f"one of {', '.join(SAFETY_FILTERS)}")
         SWEEP_TABLE.check(self, "name", lambda v: bool(v.strip()), "a non-empty string")
         for name in ("seeds", "evaluate"):
             SWEEP_TABLE.check(self, name, lambda v: len(v) > 0, "a non-empty list")
@@ -482,8 +489,10 @@ def changed_cells(old: Mapping[str, Any], new: Sweep) -> list[str]:
     changes = []
     default = SWEEP_TABLE.to_dict(SweepSettings())
     old_settings = {**default, **old.get("sweep", {})}  # keys added since it was written
+    if "safety" not in old.get("sweep", {}):  # written before the safety layer: flown without it
+        old_settings["safety"] = "off"
     new_settings = SWEEP_TABLE.to_dict(new.settings)
-    for key in ("evaluate", "episodes_2d", "episodes_3d", "sensors", "baselines", "eval_seed",
+    for key in ("evaluate", "episodes_2d", "episodes_3d", "sensors", "safety", "baselines", "eval_seed",
                 "evaluate_best", "snapshots"):
         if old_settings.get(key) != new_settings[key]:
             changes.append(f"sweep.{key}: {old_settings.get(key)!r} -> {new_settings[key]!r}")

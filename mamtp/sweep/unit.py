@@ -23,6 +23,7 @@ from typing import Any
 from mamtp.training.learners import LEARNERS, Learner, LearnerEntry, Run, learner
 from mamtp_mj.evaluation.report import evaluation_report
 from mamtp_mj.files import write_bytes_atomic, write_text_atomic
+from mamtp_mj.sim3d.safety import DEFAULT as DEFAULT_SAFETY
 from mamtp_mj.task import TaskConfig, task_from_dict
 
 # small files of a run that travel back to the driver with the row (a cluster's workers may
@@ -106,6 +107,7 @@ def _evaluate(task: TaskConfig, policy: Any, name: str, checkpoint: str | None,
         episodes = settings["episodes_2d"] if sim == "2d" else settings["episodes_3d"]
         out[sim] = evaluation_report(task, policy, sim=sim, episodes=episodes,
                                      seed=settings["eval_seed"], sensors=settings["sensors"],
+                                     safety=settings.get("safety", DEFAULT_SAFETY),
                                      policy_name=name, checkpoint=checkpoint,
                                      workers=1)  # Ray gave this unit one core
     return out

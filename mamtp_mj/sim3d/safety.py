@@ -41,8 +41,8 @@ class CbfParams:
     """Parameters of the ``cbf`` filter (m, s, m/s^2, 1/s)."""
 
     distance: float = 0.30  # m: kept between two pursuers' centres (body_diameter 0.2 + 0.1)
-    brake: float = 1.0  # m/s^2: deceleration each quad is assumed to manage
-    gamma: float = 2.0  # 1/s: how fast h may fall toward 0 (h' >= -gamma h)
+    brake: float = 2.0  # m/s^2: deceleration each quad is assumed to manage
+    gamma: float = 3.0  # 1/s: how fast h may fall toward 0 (h' >= -gamma h)
     tau: float = 0.3  # s: the velocity loop's time constant (u = (v_cmd - v) / tau)
     reach: float = 1.5  # m: pairs farther apart are never constrained
 
@@ -62,7 +62,7 @@ def barrier(pos: np.ndarray, vel: np.ndarray, p: CbfParams) -> np.ndarray:
     dv = vel[..., :, None, :] - vel[..., None, :, :]
     d = np.sqrt(np.sum(dp * dp, axis=-1))
     eye = np.eye(pos.shape[-2], dtype=bool)
-    safe_d = np.where(eye, 1.0, d)
+    safe_d = np.where(eye, 1.0, np.maximum(d, 1e-9))
     closing = np.sum(dp * dv, axis=-1) / safe_d
     gap = safe_d - p.distance
     h = np.sign(gap) * np.sqrt(4.0 * p.brake * np.abs(gap)) + closing
@@ -80,8 +80,11 @@ def half_planes(pos: np.ndarray, vel: np.ndarray, p: CbfParams
     d = np.sqrt(np.sum(dp * dp, axis=-1))
     n_quads = pos.shape[-2]
     near = (d < p.reach) & ~np.eye(n_quads, dtype=bool)
-    safe_d = np.where(near, d, 1.0)
-    unit = dp / safe_d[..., None]
+    safe_d = np.where(near, np.maximum(d, 1e-9), 1.0)
+    # two quads at one point: apart along x, the lower index to -x
+    tie = np.sign(np.arange(n_quads)[:, None] - np.arange(n_quads)[None, :])
+    unit = np.where((d > 1e-9)[..., None], dp / safe_d[..., None],
+                    np.stack([tie, np.zeros_like(tie)], axis=-1))
     closing = np.sum(unit * dv, axis=-1)  # d' (m/s), < 0 when approaching
     room = np.sqrt(4.0 * p.brake * np.maximum(safe_d - p.distance, 1e-4))
     h = room + closing
@@ -99,7 +102,7 @@ def project_half_planes(x: np.ndarray, g: np.ndarray, c: np.ndarray, mask: np.nd
     (``x`` itself, bit for bit, where every half-plane holds) and ``feasible`` [...]; where the
     set is empty the point is returned unchanged and ``feasible`` is False."""
     def holds(y: np.ndarray) -> np.ndarray:  # y [..., C, 2] -> [..., C]
-        slack = np.einsum("...ck,...jk->...cj", y, g) - c[..., None, :]
+        slack = np.sum(y[..., :, None, :] * g[..., None, :, :], axis=-1) - c[..., None, :]
         return np.all((slack <= _TOL) | ~mask[..., None, :], axis=-1)
 
     viol = np.sum(g * x[..., None, :], axis=-1) - c  # [..., K]

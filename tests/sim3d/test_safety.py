@@ -1,0 +1,188 @@
+"""The safety layer (mamtp_mj.sim3d.safety, docs/safety.md): the filter's invariants against
+an optimisation oracle, batched = single, and in MuJoCo two head-on quads and a crowded arena."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import linprog, minimize
+
+from mamtp_mj.episode import Frame
+from mamtp_mj.sim3d import safety
+from mamtp_mj.sim3d.pursuit3d import Pursuit3D
+from mamtp_mj.sim3d.quadrotors import Quadrotors, SimConfig
+from mamtp_mj.task import TaskConfig
+
+PARAMS = safety.CbfParams()
+FILTER = safety.cbf_filter(PARAMS)
+coord = st.floats(-3.0, 3.0, allow_nan=False)
+speed = st.floats(-1.5, 1.5, allow_nan=False)
+
+
+def _arrays(draw, n: int, lo: float = -3.0, hi: float = 3.0) -> np.ndarray:
+    return np.array(draw(st.lists(st.floats(lo, hi, allow_nan=False), min_size=2 * n,
+                                  max_size=2 * n))).reshape(n, 2)
+
+
+@st.composite
+def fleets(draw, max_n: int = 5):
+    n = draw(st.integers(2, max_n))
+    return _arrays(draw, n, -1.5, 1.5), _arrays(draw, n, -1.5, 1.5), _arrays(draw, n, -1.5, 1.5)
+
+
+# ---- the filter function ----
+@given(st.integers(2, 6), st.integers(0, 10_000))
+@settings(max_examples=40, deadline=None)
+def test_quads_farther_apart_than_reach_keep_their_command_bit_for_bit(n, seed):
+    rng = np.random.default_rng(seed)
+    pos = np.stack([np.arange(n) * (PARAMS.reach + 0.01), rng.normal(0, 0.001, n)], axis=1)
+    vel, cmd = rng.normal(0, 2, (n, 2)), rng.normal(0, 2, (n, 2))
+    # head-on at 3 m/s: inside reach this pair would be constrained
+    assert np.array_equal(FILTER(pos, vel, cmd), cmd)
+
+
+@given(fleets())
+@settings(max_examples=80, deadline=None)
+def test_a_quad_whose_half_planes_hold_keeps_its_command_exactly(fleet):
+    pos, vel, cmd = fleet
+    g, c, near = safety.half_planes(pos, vel, PARAMS)
+    holds = np.all((np.sum(g * cmd[:, None], axis=-1) <= c) | ~near, axis=1)
+    out = FILTER(pos, vel, cmd)
+    assert np.array_equal(out[holds], cmd[holds])
+
+
+@given(fleets())
+@settings(max_examples=80, deadline=None)
+def test_after_filtering_every_feasible_quad_satisfies_its_constraints(fleet):
+    pos, vel, cmd = fleet
+    g, c, near = safety.half_planes(pos, vel, PARAMS)
+    _, feasible = safety.project_half_planes(cmd, g, c, near)
+    out = FILTER(pos, vel, cmd)
+    slack = np.sum(g * out[:, None], axis=-1) - c
+    assert np.all((slack[feasible] <= 1e-7) | ~near[feasible])
+    assert np.array_equal(out[~feasible], np.zeros_like(out[~feasible]))  # brake
+
+
+def _oracle(x: np.ndarray, g: np.ndarray, c: np.ndarray) -> tuple[bool, np.ndarray | None]:
+    """Feasibility by linprog, the projection by SLSQP."""
+    lp = linprog(np.zeros(2), A_ub=g, b_ub=c, bounds=[(None, None)] * 2, method="highs")
+    if lp.status != 0:
+        return False, None
+    cons = [{"type": "ineq", "fun": lambda y, k=k: c[k] - g[k] @ y, "jac": lambda y, k=k: -g[k]}
+            for k in range(len(c))]
+    res = minimize(lambda y: np.sum((y - x) ** 2), lp.x, jac=lambda y: 2 * (y - x),
+                   constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    return True, res.x
+
+
+@given(st.integers(1, 3), st.integers(0, 100_000))
+@settings(max_examples=150, deadline=None)
+def test_projection_is_the_smallest_change_as_an_optimiser_finds_it(k, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(k, 2))
+    g = a / np.linalg.norm(a, axis=1, keepdims=True)
+    c, x = rng.normal(size=k), rng.normal(0, 2, 2)
+    y, feasible = safety.project_half_planes(x, g, c, np.ones(k, dtype=bool))
+    ok, y_ref = _oracle(x, g, c)
+    assert feasible == ok
+    if ok:
+        assert np.all(g @ y - c <= 1e-7)
+        assert np.sum((y - x) ** 2) <= np.sum((y_ref - x) ** 2) + 1e-7
+        np.testing.assert_allclose(y, y_ref, atol=1e-4)
+
+
+@given(st.lists(fleets(max_n=4).filter(lambda f: len(f[0]) == 4), min_size=2, max_size=5))
+@settings(max_examples=30, deadline=None)
+def test_batched_arenas_give_each_arenas_own_result_bit_for_bit(arenas):
+    pos, vel, cmd = (np.stack([a[k] for a in arenas]) for k in range(3))
+    batched = FILTER(pos, vel, cmd)
+    for b, (p, v, u) in enumerate(arenas):
+        assert np.array_equal(batched[b], FILTER(p, v, u))
+
+
+def test_a_bad_name_is_one_line_naming_it_and_the_choices():
+    with pytest.raises(ValueError, match=r"^safety='cfb' is not allowed: one of off, cbf$"):
+        SimConfig(safety="cfb")
+    assert safety.make_filter("off", TaskConfig()) is None
+
+
+# ---- in MuJoCo ----
+def _head_on(name: str, offset: float, steps: int = 15) -> float:
+    """Two pursuers 2 m apart flying at each other (APF off, no turn), ``offset`` m off the
+    line; the least distance of their true centres over every physics step (m)."""
+    task = TaskConfig(n_pursuers=2, n_evaders=1, apf=False, relative_speed=0.8)
+    dists: list[float] = []
+    quads: Quadrotors | None = None
+
+    def hook() -> None:
+        s = quads.true_state(0)
+        dists.append(float(np.linalg.norm(s[0, :2] - s[1, :2])))
+
+    quads = Quadrotors(task, 1, "rtk", SimConfig(safety=name), on_frame=hook)
+    frame = Frame(p_pos=np.array([[[-1.0, offset], [1.0, -offset]]]),
+                  p_head=np.array([[0.0, np.pi]]), e_pos=np.array([[[0.0, 4.0]]]),
+                  e_alive=np.array([[True]]), eta=np.array([[1.0]]),
+                  assignment=np.array([[0, 0]]), fresh=np.array([True]),
+                  active=np.array([True]))
+    quads.reset(np.array([0]), frame, [np.random.default_rng(0)])
+    for _ in range(steps):
+        motion = quads.advance(frame, np.zeros((1, 2)), None)
+        frame.p_pos[:], frame.p_head[:], frame.e_pos[:] = motion.p_pos, motion.p_head, motion.e_pos
+        frame.fresh[:] = False
+        assert not motion.crashed.any()
+    return min(dists)
+
+
+@pytest.mark.parametrize("offset", [0.0, pytest.param(0.05, marks=pytest.mark.slow)])
+def test_two_quads_commanded_head_on_never_come_within_the_collision_distance(offset):
+    task = TaskConfig()
+    assert _head_on("off", offset) < task.body_diameter  # without the layer they collide
+    assert _head_on("cbf", offset) > task.body_diameter
+
+
+def _crowd(seed: int, steps: int, name: str = "cbf") -> tuple[float, bool]:
+    """A random policy, 9 pursuers starting in the 1.75 m disc, APF off, the filter ``name``:
+    the least true distance of two pursuers over every physics step (m), and whether the
+    filter's constraints were feasible at every policy step (``cbf``)."""
+    task = TaskConfig(n_pursuers=9, n_evaders=9, max_steps=steps, apf=False)
+    n, iu = task.n_pursuers, np.triu_indices(task.n_pursuers, 1)
+    least = [np.inf]
+
+    def hook(env: Pursuit3D) -> None:
+        xy = env.true_state(0)[:n, :2]
+        least[0] = min(least[0], float(np.linalg.norm(xy[iu[0]] - xy[iu[1]], axis=-1).min()))
+
+    env = Pursuit3D(task, seed=[seed], sim=SimConfig(safety=name), frame_hook=hook)
+    inner, params = env.quads.safety, safety.CbfParams(distance=task.body_diameter + 0.1)
+    feasible = [True]
+
+    def watched(pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        g, c, near = safety.half_planes(pos, vel, params)
+        feasible[0] &= bool(safety.project_half_planes(cmd, g, c, near)[1].all())
+        return inner(pos, vel, cmd)
+
+    if inner is not None:
+        env.quads.safety = watched
+    env.reset()
+    rng = np.random.default_rng(seed)
+    while env.active[0]:
+        env.step(rng.uniform(-1, 1, (1, n)))
+    return least[0], feasible[0]
+
+
+CROWD_SEEDS = [0, pytest.param(4, marks=pytest.mark.slow), pytest.param(6, marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("seed", CROWD_SEEDS)
+def test_a_random_policy_in_a_crowded_9v9_arena_never_collides_while_feasible(seed):
+    least, feasible = _crowd(seed, steps=40)
+    assert feasible  # feasible throughout (else the episode would prove nothing)
+    assert least > TaskConfig().body_diameter
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 4, 6])
+def test_without_the_layer_the_same_crowded_episodes_collide(seed):
+    assert _crowd(seed, steps=40, name="off")[0] < TaskConfig().body_diameter
