@@ -37,6 +37,7 @@ BENCHMARKS: dict[str, tuple[str, str, Callable[[bool], dict[str, Any]]]] = {
     "mujoco": ("mamtp.bench.mujoco", "bench_mujoco", lambda quick: {"seconds": 1.0 if quick else 5.0}),
     "controller": ("mamtp.bench.controller", "bench_controller", lambda quick: {"quick": quick}),
     "sweep": ("mamtp.bench.sweep", "bench_sweep", lambda quick: {"quick": quick}),
+    "safety": ("mamtp.bench.safety", "bench_safety", lambda quick: {"quick": quick}),
 }
 DEFAULT_SENSORS = "rtk"
 REFUSALS = (TaskError, CliError, ValueError, OSError)  # bad input: one line, exit code 2

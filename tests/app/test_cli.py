@@ -368,7 +368,7 @@ def test_every_benchmark_names_a_function_that_exists_and_gets_quick(monkeypatch
 
     from mamtp.cli import BENCHMARKS, CliError, run_benchmark
 
-    assert list(BENCHMARKS) == ["env2d", "train", "mujoco", "controller", "sweep"]
+    assert list(BENCHMARKS) == ["env2d", "train", "mujoco", "controller", "sweep", "safety"]
     for name, (module, function, _) in BENCHMARKS.items():
         assert callable(getattr(importlib.import_module(module), function)), name
         monkeypatch.setattr(f"{module}.{function}", lambda name=name, **kw: {"name": name, **kw})

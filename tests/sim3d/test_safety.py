@@ -172,7 +172,7 @@ def _crowd(seed: int, steps: int, name: str = "cbf") -> tuple[float, bool]:
     return least[0], feasible[0]
 
 
-CROWD_SEEDS = [0, pytest.param(4, marks=pytest.mark.slow), pytest.param(6, marks=pytest.mark.slow)]
+CROWD_SEEDS = [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(4, marks=pytest.mark.slow)]
 
 
 @pytest.mark.parametrize("seed", CROWD_SEEDS)
@@ -183,6 +183,25 @@ def test_a_random_policy_in_a_crowded_9v9_arena_never_collides_while_feasible(se
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 4, 6])
+@pytest.mark.parametrize("seed", [0, 1, 4])
 def test_without_the_layer_the_same_crowded_episodes_collide(seed):
     assert _crowd(seed, steps=40, name="off")[0] < TaskConfig().body_diameter
+
+
+@given(fleets(max_n=3))
+@settings(max_examples=60, deadline=None)
+def test_the_filter_on_two_or_three_quads_is_each_quads_projection(fleet):
+    """Each quad's filtered command is the nearest point of its half-planes, as SLSQP finds it."""
+    pos, vel, cmd = fleet
+    g, c, near = safety.half_planes(pos, vel, PARAMS)
+    out = FILTER(pos, vel, cmd)
+    for i in range(len(pos)):
+        rows = near[i]
+        if not rows.any():
+            assert np.array_equal(out[i], cmd[i])
+            continue
+        ok, ref = _oracle(cmd[i], g[i][rows], c[i][rows])
+        if ok:
+            np.testing.assert_allclose(out[i], ref, atol=1e-4)
+        else:
+            assert np.array_equal(out[i], [0.0, 0.0])

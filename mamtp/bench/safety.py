@@ -1,0 +1,55 @@
+"""Benchmark of the safety layer (docs/safety.md): what the ``cbf`` filter costs, as ratios.
+
+On the 9v9 task in B arenas (the evaluation's batch) under a random policy,
+``safety_filter_over_step``: one filter call (all B x n pursuers, on the estimated states of
+the steps flown) over one MuJoCo policy step with the filter off; each time the best of
+several. (A whole step with the filter against one without is no fair ratio: the filter
+changes the flight, and with it which arenas are still flying.)
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from mamtp_mj.sim3d.pursuit3d import Pursuit3D, SimConfig
+from mamtp_mj.sim3d.safety import make_filter
+from mamtp_mj.task import TaskConfig
+
+
+def _step_seconds(task: TaskConfig, safety: str, batch: int, steps: int, seed: int
+                  ) -> tuple[float, list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+    """Best wall time of one policy step (s) and the filter's inputs at each step."""
+    env = Pursuit3D(task, seed=[seed + b for b in range(batch)], sim=SimConfig(safety=safety),
+                    num_envs=batch)
+    env.reset()
+    rng = np.random.default_rng(seed)
+    n, best, inputs = task.n_pursuers, np.inf, []
+    for _ in range(steps):
+        nav = env.navigator.state.reshape(batch, -1, 13)[:, :n]
+        inputs.append((nav[..., :2].copy(), nav[..., 7:9].copy(), rng.uniform(-1.2, 1.2, (batch, n, 2))))
+        actions = rng.uniform(-1, 1, (batch, n))
+        start = time.perf_counter()
+        env.step(actions)
+        best = min(best, time.perf_counter() - start)
+    return best, inputs
+
+
+def bench_safety(quick: bool = False, batch: int = 16, seed: int = 0, repeats: int = 20
+                 ) -> dict[str, Any]:
+    """The ratio of the module docstring, and the times behind it (microseconds)."""
+    task = TaskConfig(n_pursuers=9, n_evaders=9, max_steps=1000)
+    steps = 3 if quick else 10
+    t_off, inputs = _step_seconds(task, "off", batch, steps, seed)
+    filt = make_filter("cbf", task)
+    t_filter = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for pos, vel, cmd in inputs:
+            filt(pos, vel, cmd)
+        t_filter = min(t_filter, (time.perf_counter() - start) / len(inputs))
+    return {"safety_filter_over_step": round(t_filter / t_off, 5),
+            "safety_filter_us_b16_9v9": round(t_filter * 1e6, 1),
+            "safety_step_off_us_b16_9v9": round(t_off * 1e6, 1), "batch": batch, "steps": steps}
