@@ -205,3 +205,15 @@ def test_the_filter_on_two_or_three_quads_is_each_quads_projection(fleet):
             np.testing.assert_allclose(out[i], ref, atol=1e-4)
         else:
             assert np.array_equal(out[i], [0.0, 0.0])
+
+
+@pytest.mark.parametrize("name", ["off", "cbf"])
+def test_the_3d_summary_names_the_filter(name):
+    from mamtp_mj.evaluation.eval3d import evaluate_3d
+
+    task = TaskConfig(max_steps=2)
+    out = evaluate_3d(task, lambda obs: np.zeros(obs.shape[:-1]), 1, sim=SimConfig(safety=name),
+                      workers=1)
+    assert out["safety"] == name
+    assert evaluate_3d(task, lambda obs: np.zeros(obs.shape[:-1]), 1, workers=1)["safety"] == \
+        safety.DEFAULT
