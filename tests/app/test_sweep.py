@@ -87,6 +87,7 @@ def test_grid_and_cells_expand_to_readable_cells():
     (("episodes_2d = 3", "episodes_2d = 0"), "episodes_2d=0"),
     (("episodes_2d = 3", "episodes_2d = 2.5"), "episodes_2d"),
     (('sensors = "ideal"', 'sensors = "perfect"'), "one of ideal, rtk, degraded"),
+    (('sensors = "ideal"', 'sensors = "ideal"\nsafety = "cfb"'), "one of off, cbf"),
     (("max_steps = 12", "max_stepz = 12"), "unknown task field"),
 ])
 def test_a_bad_sweep_file_is_one_line_and_exit_2(tmp_path, capsys, edit, needle):
@@ -172,6 +173,7 @@ def test_a_smoke_sweep_writes_rows_fields_and_files_then_a_rerun_trains_nothing(
             assert set(row[key]) == {"2d", "3d"}
             assert row[key]["2d"]["episodes"] == 3 and row[key]["3d"]["episodes"] == 1
             assert row[key]["3d"]["sensors"] == "ideal" and row[key]["2d"]["seed"] == 0
+            assert row[key]["3d"]["safety"] == "cbf"  # the default, named in the 3D row
         assert set(row["baselines"]) == {"pursuit", "pn"}
         assert row["baselines"]["pn"]["2d"]["task"]["observe_rates"] is True
         run = out / "runs" / cell / f"seed{seed}"
