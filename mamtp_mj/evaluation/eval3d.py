@@ -170,7 +170,8 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     at least 1; with ``workers`` given, 1); every
     episode's result is the same whichever process runs it, whatever the batch and threads.
     With ``progress``, an evaluation estimated above ``ESTIMATE_ABOVE_S`` prints its estimate
-    first (stderr), and a bar shows the episodes as they end.
+    first (stderr), and a bar shows the episodes as they end. The summary names the safety
+    filter (``safety``, of ``sim``).
     """
     if episodes < 1:
         raise ValueError(f"episodes={episodes} is not allowed: must be at least 1")
@@ -206,7 +207,7 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     finally:
         if bar is not None:
             bar.close()
-    return summarize_3d(records)
+    return {**summarize_3d(records), "safety": (sim or SimConfig()).safety}
 
 
 def _print_estimate(task: TaskConfig, episodes: int, workers: int) -> None:

@@ -119,6 +119,9 @@ def test_render_3d_from_a_fresh_process_without_mujoco_gl(tmp_path):
     (["eval", "--policy", "pn", "--checkpoint", "x.pt"], "not allowed with argument --policy"),
     (["eval", "--sensors", "perfect"], "argument --sensors: invalid choice: 'perfect'"),
     (["render", "--out", "video.gif"], "must name an .mp4 file"),
+    (["eval", "--sim", "3d", "--safety", "cfb"], "--safety 'cfb' is not allowed: one of off, cbf"),
+    (["sim2sim", "--safety", "cfb"], "--safety 'cfb' is not allowed: one of off, cbf"),
+    (["eval", "--safety", "cbf"], "--safety cbf is for --sim 3d: the 2D model has no quads"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
 ])
 def test_argument_errors_are_one_line_naming_the_flag(capsys, args, needle):
@@ -368,7 +371,7 @@ def test_every_benchmark_names_a_function_that_exists_and_gets_quick(monkeypatch
 
     from mamtp.cli import BENCHMARKS, CliError, run_benchmark
 
-    assert list(BENCHMARKS) == ["env2d", "train", "mujoco", "controller", "sweep"]
+    assert list(BENCHMARKS) == ["env2d", "train", "mujoco", "controller", "sweep", "safety"]
     for name, (module, function, _) in BENCHMARKS.items():
         assert callable(getattr(importlib.import_module(module), function)), name
         monkeypatch.setattr(f"{module}.{function}", lambda name=name, **kw: {"name": name, **kw})

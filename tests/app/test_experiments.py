@@ -103,6 +103,7 @@ def test_the_paper_profile_is_one_sweep_of_the_dao_cells_with_the_papers_stated_
         assert (t.episodes, t.batch_size, t.actor_lr, t.critic_lr) == (10000, 1024, 1e-3, 1e-3)
         assert (t.gamma, t.replay_size, t.dao_epsilon) == (0.95, 100_000, 100)
     assert sweeps["paper_3v3_v1.0"].settings.episodes_3d == 100
+    assert sweeps["paper_3v3_v1.0"].settings.safety == "off"  # as the running folder was begun
 
 
 def test_the_quick_profile_is_estimated_to_fit_six_hours_on_two_cores(tmp_path):
