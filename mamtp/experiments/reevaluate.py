@@ -39,6 +39,8 @@ from mamtp.sweep.cost import EVAL2D_S_PER_STEP_3V3, UNIT_OVERHEAD_S, duration
 from mamtp.sweep.records import latest, read_rows, write_rows
 from mamtp_mj.evaluation.eval3d import episodes_per_s
 from mamtp_mj.files import write_text_atomic
+from mamtp_mj.sim3d.safety import DEFAULT as DEFAULT_SAFETY
+from mamtp_mj.sim3d.safety import check_name
 
 FOLDER = "reevaluations"
 META = "reevaluation.json"
@@ -53,21 +55,23 @@ class ReevaluateError(ValueError):
 class EvalSettings:
     """What a re-evaluation evaluates with. ``episodes_2d`` None: 2D is not re-evaluated.
     ``sensors``: the MuJoCo sensor preset (the sweep's). ``eval_seed``: the evaluation seed
-    (the sweep's: the same episodes)."""
+    (the sweep's: the same episodes). ``safety``: the MuJoCo safety filter (the current
+    default unless asked, docs/safety.md)."""
 
     episodes_3d: int
     episodes_2d: int | None
     sensors: str
     eval_seed: int
+    safety: str = DEFAULT_SAFETY
 
     @property
     def sims(self) -> list[str]:
         return [*(["2d"] if self.episodes_2d is not None else []), "3d"]
 
     def tag(self) -> str:
-        """The folder name of these settings: ``3d-<episodes>-<sensors>[-2d-<episodes>]``,
+        """The folder name of these settings: ``3d-<episodes>-<sensors>-<safety>[-2d-<episodes>]``,
         with ``-seed<k>`` for an evaluation seed other than 0."""
-        parts = ["3d", str(self.episodes_3d), self.sensors]
+        parts = ["3d", str(self.episodes_3d), self.sensors, self.safety]
         if self.episodes_2d is not None:
             parts += ["2d", str(self.episodes_2d)]
         if self.eval_seed:
@@ -80,17 +84,19 @@ class EvalSettings:
     def unit_settings(self, sweep_settings: dict[str, Any]) -> dict[str, Any]:
         """The ``[sweep]`` table a unit evaluates with (:func:`mamtp.sweep.unit._evaluate`)."""
         return {**sweep_settings, "evaluate": self.sims, "sensors": self.sensors,
-                "eval_seed": self.eval_seed, "episodes_3d": self.episodes_3d,
+                "safety": self.safety, "eval_seed": self.eval_seed, "episodes_3d": self.episodes_3d,
                 "episodes_2d": self.episodes_2d or sweep_settings.get("episodes_2d", 1)}
 
 
 def settings_for(sweep_settings: dict[str, Any], episodes_3d: int | None,
-                 episodes_2d: int | None) -> EvalSettings:
+                 episodes_2d: int | None, safety: str | None = None) -> EvalSettings:
     """A re-evaluation's settings: the episode counts given (3D: the sweep's when None; 2D: not
-    re-evaluated when None), everything else the sweep's ``[sweep]`` table."""
+    re-evaluated when None), the safety filter given (None: the current default), everything
+    else the sweep's ``[sweep]`` table."""
     return EvalSettings(episodes_3d=int(episodes_3d or sweep_settings.get("episodes_3d", 100)),
                         episodes_2d=episodes_2d, sensors=str(sweep_settings.get("sensors", "rtk")),
-                        eval_seed=int(sweep_settings.get("eval_seed", 0)))
+                        eval_seed=int(sweep_settings.get("eval_seed", 0)),
+                        safety=DEFAULT_SAFETY if safety is None else check_name(safety))
 
 
 # ---- the sweep folder ----

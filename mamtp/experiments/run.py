@@ -24,6 +24,8 @@ from mamtp.sweep.cost import baseline_cost_s, duration, estimate_text, unit_cost
 from mamtp.sweep.spec import Sweep, parse_seeds
 from mamtp.training.learners import missing_for
 from mamtp_mj.files import check_output_dir, write_text_atomic
+from mamtp_mj.sim3d.safety import DEFAULT as DEFAULT_SAFETY
+from mamtp_mj.sim3d.safety import FILTERS as SAFETY_FILTERS
 
 ALL = "all"
 META_FILE = "experiment.json"
@@ -67,6 +69,9 @@ def add_parser(sub: Any) -> None:
                    help="with --reevaluate: MuJoCo episodes per policy (none: the sweep's)")
     p.add_argument("--episodes-2d", type=positive_int, default=None, metavar="N",
                    help="with --reevaluate: re-evaluate in 2D too, N episodes per policy")
+    p.add_argument("--safety", choices=list(SAFETY_FILTERS), default=None,
+                   help=f"with --reevaluate: the MuJoCo safety filter (default {DEFAULT_SAFETY}; "
+                        "docs/safety.md)")
     p.set_defaults(func=command)
 
 
@@ -77,13 +82,14 @@ def command(args: argparse.Namespace) -> int:
     seeds = None if args.seeds is None else parse_seeds(args.seeds)
     geo = None if args.geometry is None else geometry(args.geometry)
     out = args.out or default_out(profile, geo)
-    if not args.reevaluate and (args.episodes_3d or args.episodes_2d):
-        raise ExperimentError("--episodes-3d and --episodes-2d go with --reevaluate")
+    if not args.reevaluate and (args.episodes_3d or args.episodes_2d or args.safety):
+        raise ExperimentError("--episodes-3d, --episodes-2d and --safety go with --reevaluate")
     if args.reevaluate:
         if args.plot_only:
             raise ExperimentError("--reevaluate and --plot-only exclude each other")
         return run_reevaluation([FIGURES[n] for n in names], profile, out, seeds,
-                                args.episodes_3d, args.episodes_2d, args.workers, geometry=geo)
+                                args.episodes_3d, args.episodes_2d, args.workers, geometry=geo,
+                                safety=args.safety)
     return run_experiment([FIGURES[n] for n in names], profile, out, seeds=seeds,
                           workers=args.workers, address=args.address, plot_only=args.plot_only,
                           geometry=geo)
@@ -236,7 +242,7 @@ def draw(figures: Sequence[Figure], of: dict[str, str], sweeps: dict[str, Sweep]
 def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Path,
                      seeds: Sequence[int] | None, episodes_3d: int | None,
                      episodes_2d: int | None, workers: int | None, progress: bool = True,
-                     geometry: Geometry | None = None) -> int:
+                     geometry: Geometry | None = None, safety: str | None = None) -> int:
     """``--reevaluate``: evaluate each figure's sweep folder in ``out`` again
     (:mod:`mamtp.experiments.reevaluate`) and draw its figures in
     ``out/reevaluations/<settings tag>/``; the exit code (1: an evaluation failed)."""
@@ -255,7 +261,7 @@ def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Pat
     sweeps, of = plan(figures, profile, seeds, geometry)
     folders = {name: folder_of(out, sweep) for name, sweep in sweeps.items()}
     try:  # every folder and its settings checked before anything runs
-        settings = {name: settings_for(read_sweep(f)[0], episodes_3d, episodes_2d)
+        settings = {name: settings_for(read_sweep(f)[0], episodes_3d, episodes_2d, safety)
                     for name, f in folders.items()}
     except ReevaluateError as exc:
         raise ExperimentError(str(exc)) from None

@@ -73,7 +73,7 @@ def test_a_reevaluation_with_the_sweeps_settings_reproduces_its_rows_exactly(swe
 @pytest.mark.slow
 def test_a_reevaluation_resumes_and_two_processes_give_the_same_rows(sweep_folder):
     es = settings_for(read_sweep(sweep_folder)[0], 3, None)  # MuJoCo only, 3 episodes
-    assert es.tag() == "3d-3-rtk" and es.sims == ["3d"]
+    assert es.tag() == "3d-3-rtk-cbf" and es.sims == ["3d"]
     assert reevaluate(sweep_folder, es, workers=1, progress=False) == 0
     path = target(sweep_folder, es) / "results.jsonl"
     first = latest(read_rows(path))
@@ -95,9 +95,9 @@ def test_the_reevaluated_figure_records_its_settings_and_the_gap(sweep_folder, c
                  "--reevaluate", "--episodes-3d", "2", "--workers", "1"])
     err = capsys.readouterr().err
     assert code == 0 and "evaluations to run; estimated" in err
-    data = json.loads((out / "reevaluations" / "3d-2-rtk" / "fig12.json").read_text())
+    data = json.loads((out / "reevaluations" / "3d-2-rtk-cbf" / "fig12.json").read_text())
     assert data["reevaluation"]["settings"] == {"episodes_3d": 2, "episodes_2d": None,
-                                                "sensors": "rtk", "eval_seed": 0}
+                                                "sensors": "rtk", "eval_seed": 0, "safety": "cbf"}
     assert data["reevaluation"]["commit"] == data["commit"] or data["reevaluation"]["commit"]
     by = {(s["name"], s["sim"]): s for s in data["series"]}
     assert by["policy3-dao", "3d"]["n_episodes"]["per_seed"][0] == [2, 2]
@@ -105,7 +105,7 @@ def test_the_reevaluated_figure_records_its_settings_and_the_gap(sweep_folder, c
                and g["metric"] == "success_rate")["gap"][0]
     two, three = (by["policy3-dao", s]["success_rate"]["mean"][0] for s in ("2d", "3d"))
     assert gap == pytest.approx(three - two, abs=1e-6)
-    assert "## gap_3d_2d" in (out / "reevaluations" / "3d-2-rtk" / "fig12.md").read_text()
+    assert "## gap_3d_2d" in (out / "reevaluations" / "3d-2-rtk-cbf" / "fig12.md").read_text()
 
 
 def test_episodes_without_reevaluate_and_a_missing_folder_are_one_line(tmp_path, capsys):
@@ -117,3 +117,14 @@ def test_episodes_without_reevaluate_and_a_missing_folder_are_one_line(tmp_path,
     err = capsys.readouterr().err.strip()
     assert "no sweep results in" in err and "\n" not in err
     assert not (tmp_path / "reevaluations").exists()
+
+
+def test_the_safety_filter_is_a_setting_of_the_reevaluation_and_names_its_folder():
+    """Default: the current default filter; ``off`` asked: its own folder and unit settings; a
+    bad name is one line naming it."""
+    sweep = {"episodes_3d": 20, "sensors": "rtk", "eval_seed": 0, "safety": "off"}
+    assert settings_for(sweep, None, None).safety == "cbf"
+    off = settings_for(sweep, 100, None, "off")
+    assert off.tag() == "3d-100-rtk-off" and off.unit_settings(sweep)["safety"] == "off"
+    with pytest.raises(ValueError, match="safety='nope' is not allowed: one of off, cbf"):
+        settings_for(sweep, None, None, "nope")
