@@ -32,9 +32,10 @@ def summarize_3d(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 DEFAULT_BATCH = 16  # environments per worker process (mamtp bench mujoco: eval3d_batch_speedup_b16)
 # measured episodes per second of one process at the best batch (mamtp bench mujoco:
-# eval3d_episodes_per_s_3v3 / _9v9); a power law in the team size between and beyond
-EPISODES_PER_S_3V3 = 1.8
-EPISODES_PER_S_9V9 = 0.22
+# eval3d_episodes_per_s_3v3 / _9v9, 2026-12-20, on the machine at half speed: a safe side);
+# a power law in the team size between and beyond
+EPISODES_PER_S_3V3 = 1.75
+EPISODES_PER_S_9V9 = 0.58
 ESTIMATE_ABOVE_S = 20.0  # an evaluation estimated longer than this prints its estimate first
 
 
