@@ -10,7 +10,7 @@ from mamtp_mj.evaluation.episodes import episode_seed
 from mamtp_mj.evaluation.parity import random_command_parity
 from mamtp_mj.evaluation.scripted import pure_pursuit_policy
 from mamtp_mj.rules.events import Outcome
-from mamtp_mj.sim3d.pursuit3d import Pursuit3D
+from mamtp_mj.sim3d.pursuit3d import Pursuit3D, SimConfig
 from mamtp_mj.task import load_task
 
 LITERAL = load_task("paper_literal")
@@ -42,8 +42,11 @@ def test_random_commands_at_2_hz_fly_the_2d_path_and_stay_in_the_arena():
 
 @pytest.mark.slow
 def test_scripted_pursuit_at_2_hz_tracks_its_commands():
+    # the command chain alone: the safety layer acts once per policy step, and a 0.5 s step is
+    # too coarse for it (docs/safety.md, "At 2 Hz")
     task = LITERAL.replace(relative_speed=0.8, allocation="policy1")
-    env, policy = Pursuit3D(task, sensors="rtk"), pure_pursuit_policy(task)
+    env = Pursuit3D(task, sensors="rtk", sim=SimConfig(safety="off"))
+    policy = pure_pursuit_policy(task)
     obs = env.reset(seed=[episode_seed(0, 0)])
     track, alt = [], []
     while env.active[0]:
