@@ -254,14 +254,13 @@ def bench_stepping(steps: int = 1000, batch: int = 16) -> dict[str, float]:
     states, one step, state and sensor data out), rounds per second of each."""
     from mujoco import rollout
 
-    scene = build_scene(3, 3)
     model, datas = _hover_datas(3, batch)
+    ctrl = np.stack([d.ctrl.copy() for d in datas])[:, None]  # hover thrust, as the loop flies
     loop = _bare_steps_per_s(model, datas, steps) / batch
     spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
     state = np.empty((batch, mujoco.mj_stateSize(model, spec)))
     for k, d in enumerate(datas):
         mujoco.mj_getState(model, d, state[k], spec)
-    ctrl = np.full((batch, 1, model.nu), scene.hover_thrust_per_rotor)
     out_state = np.empty((batch, 1, state.shape[1]))
     out_sens = np.empty((batch, 1, model.nsensordata))
     start = time.perf_counter()
