@@ -221,7 +221,20 @@ def bench_eval3d(policy_steps: int = 150, batches: tuple[int, ...] = (1, 4, 16, 
     fraction with the physics on two threads; ``eval3d_policy_steps_per_s_3v3_b{B}`` and
     ``eval3d_batch_speedup_b16`` as before; ``eval3d_episodes_per_s_{3v3,9v9}``: episodes of
     ``run_episodes_3d_ids`` per second at the best B, one process, one thread (``episodes``
-    per team; default ``EPISODES``)."""
+    per team; default ``EPISODES``). The policy runs on one torch thread, as every 3D
+    evaluation of the product runs it (on two, each small call cost 2 to 4 times as much)."""
+    import torch
+
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(1)  # as every 3D evaluation runs its policy (mamtp.cli, sweep units)
+    try:
+        return _bench_eval3d(policy_steps, batches, episodes)
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _bench_eval3d(policy_steps: int, batches: tuple[int, ...], episodes: dict[str, int] | None
+                  ) -> dict[str, float]:
     from mamtp_mj.evaluation.eval3d import run_episodes_3d_ids
 
     out: dict[str, float] = {}

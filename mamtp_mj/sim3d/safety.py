@@ -100,12 +100,27 @@ def project_half_planes(x: np.ndarray, g: np.ndarray, c: np.ndarray, mask: np.nd
     """Euclidean projection of each point ``x`` [..., 2] onto {y : g_k . y <= c_k for the k in
     ``mask``}; ``g`` [..., K, 2] unit vectors, ``c``, ``mask`` [..., K]. Returns the projection
     (``x`` itself, bit for bit, where every half-plane holds) and ``feasible`` [...]; where the
-    set is empty the point is returned unchanged and ``feasible`` is False."""
+    set is empty the point is returned unchanged and ``feasible`` is False. The candidates are
+    formed only for the points outside (most quads, most steps, are inside: their rows cost
+    one product)."""
+    slack = np.sum(g * x[..., None, :], axis=-1) - c  # [..., K]
+    inside = np.all((slack <= _TOL) | ~mask, axis=-1)
+    out, feasible = x.copy(), np.ones(inside.shape, dtype=bool)
+    outside = ~inside
+    if outside.any():
+        out[outside], feasible[outside] = _project_outside(x[outside], g[outside], c[outside],
+                                                           mask[outside], slack[outside])
+    return out, feasible
+
+
+def _project_outside(x: np.ndarray, g: np.ndarray, c: np.ndarray, mask: np.ndarray,
+                     viol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_half_planes` of points [P, 2] outside their set (``viol`` [P, K]:
+    ``g . x - c``): the nearest feasible candidate, or ``x`` unchanged and not feasible."""
     def holds(y: np.ndarray) -> np.ndarray:  # y [..., C, 2] -> [..., C]
         slack = np.sum(y[..., :, None, :] * g[..., None, :, :], axis=-1) - c[..., None, :]
         return np.all((slack <= _TOL) | ~mask[..., None, :], axis=-1)
 
-    viol = np.sum(g * x[..., None, :], axis=-1) - c  # [..., K]
     # one edge: x moved onto line k
     edge = x[..., None, :] - np.maximum(viol, 0.0)[..., None] * g
     # two edges: the corner of lines k and l (g_k . y = c_k, g_l . y = c_l)
@@ -122,9 +137,8 @@ def project_half_planes(x: np.ndarray, g: np.ndarray, c: np.ndarray, mask: np.nd
     valid &= holds(cand)
     dist = np.where(valid, np.sum((cand - x[..., None, :]) ** 2, axis=-1), np.inf)
     best = np.take_along_axis(cand, np.argmin(dist, axis=-1)[..., None, None], axis=-2)[..., 0, :]
-    inside = holds(x[..., None, :])[..., 0]
-    feasible = inside | valid.any(axis=-1)
-    return np.where((inside | ~feasible)[..., None], x, best), feasible
+    feasible = valid.any(axis=-1)
+    return np.where(feasible[..., None], best, x), feasible
 
 
 def cbf_filter(params: CbfParams) -> SafetyFilter:

@@ -557,7 +557,11 @@ def test_a_broken_environment_leaves_the_others_fusing():
 # ---------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_bench_mujoco_reports_finite_figures():
+    import torch
+
+    threads = torch.get_num_threads()
     out = bench_mujoco(seconds=0.02, repeats=1)
+    assert torch.get_num_threads() == threads  # the policy's one thread is the bench's own
     for key in (
         "mujoco_rtf_3v3",
         "mujoco_rtf_3v3_no_sensors",
