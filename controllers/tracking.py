@@ -268,13 +268,22 @@ def compiled_library(f: ca.Function, flags: tuple[str, ...] = ("-O3",)) -> Path 
         cg.add(f)
         cg.generate(tmp + os.sep)
         source = Path(tmp, c_name).read_text() + _rows_wrapper(f)
+    return compiled_source(f.name(), source, flags, what="controller",
+                           fallback="using CasADi's virtual machine")
+
+
+def compiled_source(name: str, source: str, flags: tuple[str, ...] = ("-O3",),
+                    what: str = "C source", fallback: str = "") -> Path | None:
+    """The shared library of the C ``source`` compiled with the system C compiler (``$CC``,
+    default gcc) and ``flags``, cached in :func:`cache_dir` by a hash of both; on any failure
+    warn (naming ``what`` and the ``fallback``) and return None."""
     digest = hashlib.sha256((source + " ".join(flags)).encode()).hexdigest()[:16]
     out = cache_dir()
-    lib = out / f"{f.name()}_{digest}.so"
+    lib = out / f"{name}_{digest}.so"
     if not lib.exists():
         try:
             out.mkdir(parents=True, exist_ok=True)
-            c_path = out / f"{f.name()}_{digest}_{os.getpid()}.c"
+            c_path = out / f"{name}_{digest}_{os.getpid()}.c"
             c_path.write_text(source)
             cc = os.environ.get("CC", "gcc")
             # atomic: concurrent processes never load a partial file
@@ -283,8 +292,8 @@ def compiled_library(f: ca.Function, flags: tuple[str, ...] = ("-O3",)) -> Path 
                                check=True, capture_output=True, timeout=120)
             c_path.unlink(missing_ok=True)
         except (OSError, subprocess.SubprocessError) as exc:
-            warnings.warn(f"controller not compiled ({exc}); using CasADi's virtual machine",
-                          stacklevel=2)
+            warnings.warn(f"{what} not compiled ({exc}){'; ' + fallback if fallback else ''}",
+                          stacklevel=3)
             return None
     return lib
 

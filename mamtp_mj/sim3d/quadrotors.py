@@ -32,6 +32,7 @@ from mamtp_mj.sim3d.safety import DEFAULT as DEFAULT_SAFETY
 from mamtp_mj.sim3d.safety import check_name, make_filter
 from mamtp_mj.sim3d.scene import Scene, build_scene
 from mamtp_mj.sim3d.sensors import PRESETS, ArenaViews, TruthReader, sensor_preset
+from mamtp_mj.sim3d.stepping import arena_stepper
 from mamtp_mj.task import TaskConfig
 
 _BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
@@ -136,6 +137,8 @@ class Quadrotors:
         self._act_views = [d.act for d in self.datas]
         self._ctrl_cols = self.scene.actuator_idx.reshape(-1)
         self._ctrl_all = np.zeros((nb, self.model.nu))
+        # the loop of mj_step over the arenas in one C call (None: the Python loop below)
+        self._stepper = arena_stepper(self.model, self.datas, self._ctrl_all)
         self._quad_rows = np.arange(nb * self.scene.n_quads).reshape(nb, -1)
         self.commands = CommandChain(self.task, sim.border_brake, sim.border_lag,
                                      sim.turn_ff_tau, sim.evader_ff_tau, nb)
@@ -338,8 +341,26 @@ class Quadrotors:
         return diverged
 
     def _step_arenas(self, arenas: Sequence[int], contact: np.ndarray) -> list[int]:
-        model, half_dt = self.model, 0.5 * self.sim.physics_timestep
-        ctrl, ctrl_views = self._ctrl_all, self._ctrl_views
+        """One ``mj_step`` of each of ``arenas`` with its last control tick's thrusts; marks
+        pursuer contacts in ``contact`` and returns the arenas that diverged, in order."""
+        half_dt = 0.5 * self.sim.physics_timestep
+        if self._stepper is None:
+            return self._step_arenas_py(arenas, contact, half_dt)
+        idx = np.asarray(arenas, dtype=np.int32)
+        diverged = self._stepper.step(idx, half_dt)
+        touched = self._stepper.touched
+        hit = idx[touched[idx] != 0]  # this share's arenas only: others may be on other threads
+        if len(hit):  # contacts: rare, most steps none
+            touched[hit] = 0
+            for b in hit:
+                if not contact[b]:
+                    contact[b] = self._pursuer_contact(int(b))
+        return diverged
+
+    def _step_arenas_py(self, arenas: Sequence[int], contact: np.ndarray, half_dt: float
+                        ) -> list[int]:
+        """:meth:`_step_arenas` in Python (where the C loop could not be compiled)."""
+        model, ctrl, ctrl_views = self.model, self._ctrl_all, self._ctrl_views
         diverged = []
         for b in arenas:
             b = int(b)
