@@ -137,8 +137,12 @@ class Quadrotors:
         self._act_views = [d.act for d in self.datas]
         self._ctrl_cols = self.scene.actuator_idx.reshape(-1)
         self._ctrl_all = np.zeros((nb, self.model.nu))
-        # the loop of mj_step over the arenas in one C call (None: the Python loop below)
-        self._stepper = arena_stepper(self.model, self.datas, self._ctrl_all)
+        # the loop of mj_step over the arenas in one C call (None: the Python loop below); it
+        # copies each arena's sensordata into one array, which the navigator then reads
+        self._sensors_all = np.zeros((nb, self.model.nsensordata))
+        self._stepper = arena_stepper(self.model, self.datas, self._ctrl_all, self._sensors_all)
+        if self._stepper is not None:
+            self._views.sensor_rows = self._sensors_all
         self._quad_rows = np.arange(nb * self.scene.n_quads).reshape(nb, -1)
         self.commands = CommandChain(self.task, sim.border_brake, sim.border_lag,
                                      sim.turn_ff_tau, sim.evader_ff_tau, nb)
@@ -198,6 +202,7 @@ class Quadrotors:
             self.scene.place(d, frame.p_pos[b], frame.p_head[b], frame.e_pos[b], task.altitude)
             d.qvel[self.scene.qvel_idx[:, 0:2]] = np.concatenate([v_p[b], v_e[b] / task.dt])
             mujoco.mj_forward(self.model, d)
+            self._sensors_all[b] = d.sensordata  # what the stepper would have copied
             # sensor noise from a child stream: the environment's own stream stays the 2D model's
             seeds.append(int(rngs[b].bit_generator.seed_seq.spawn(1)[0].generate_state(1)[0]))
         self.navigator.reset(self._views if self.num_envs > 1 else self.data, seed=seeds, envs=idx)

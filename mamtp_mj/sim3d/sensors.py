@@ -625,7 +625,9 @@ class ArenasTruth:
 
     def __init__(self, views: ArenaViews) -> None:
         self._views = views
-        self.imu = np.concatenate(views.sensordata)[views.imu_idx]
+        rows = views.sensor_rows
+        self.imu = (np.concatenate(views.sensordata) if rows is None else rows.reshape(-1))[
+            views.imu_idx]
         self.omega, self.specific_force = self.imu[:, 0:3], self.imu[:, 3:6]
         self._qpos: np.ndarray | None = None
         self._qvel: np.ndarray | None = None
@@ -653,9 +655,13 @@ class ArenasTruth:
 class ArenaViews:
     """The arrays of B ``MjData`` of one model that :meth:`TruthReader.read_many` reads (views,
     taken once: MuJoCo never reallocates them) and the indices of every quad's entries in their
-    concatenation, so that reading B arenas costs a few numpy calls, not a few per arena."""
+    concatenation, so that reading B arenas costs a few numpy calls, not a few per arena.
+    ``sensor_rows`` [B, nsensordata], where its owner keeps it equal to every arena's
+    ``sensordata`` (a physics loop that copies them, ``mamtp_mj.sim3d.stepping``), is read in
+    place of their concatenation."""
 
     def __init__(self, reader: TruthReader, datas: Any) -> None:
+        self.sensor_rows: np.ndarray | None = None
         self.datas = tuple(datas)
         self.qpos = [d.qpos for d in self.datas]
         self.qvel = [d.qvel for d in self.datas]

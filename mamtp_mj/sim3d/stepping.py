@@ -21,6 +21,7 @@ from mamtp.controllers.tracking import compiled_source
 
 _SOURCE = r"""
 /* MuJoCo %(version)s */
+#include <string.h>
 #include <mujoco/mujoco.h>
 
 typedef void (*mj_step_t)(const mjModel*, mjData*);
@@ -33,12 +34,12 @@ static int bad_count(const mjData* d) {
 /* Step datas[arenas[i]], i < n, once each: row b of ctrl (nu values) into its ctrl, then
    mj_step. A divergence (MuJoCo counts a bad state and resets the data, so that the time goes
    back) puts b in diverged (the count is returned); otherwise touched[b] = 1 when the step left
-   contacts. */
+   contacts. With sensors, row b (nsensordata values) receives the data's sensordata. */
 int mamtp_step_arenas(void* step_fn, const mjModel* m, mjData** datas, const int* arenas,
                       int n, const double* ctrl, double half_dt, unsigned char* touched,
-                      int* diverged) {
+                      int* diverged, double* sensors) {
   mj_step_t step = (mj_step_t)step_fn;
-  int nu = m->nu, nd = 0;
+  int nu = m->nu, ns = m->nsensordata, nd = 0;
   for (int i = 0; i < n; i++) {
     int b = arenas[i];
     mjData* d = datas[b];
@@ -54,6 +55,7 @@ int mamtp_step_arenas(void* step_fn, const mjModel* m, mjData** datas, const int
       step(m, d);
       bad = d->time < t0 + half_dt;
     }
+    if (sensors) memcpy(sensors + (long)b * ns, d->sensordata, sizeof(double) * ns);
     if (bad) diverged[nd++] = b;
     else if (d->ncon) touched[b] = 1;
   }
@@ -74,23 +76,26 @@ class ArenaStepper:
     """``step(arenas, half_dt)``: one ``mj_step`` of each of ``datas[b]`` for b in ``arenas``,
     each first given row b of ``ctrl`` [B, nu] (read at every call: write it in place). Returns
     the arenas that diverged, in order; ``touched`` [B] uint8 is set to 1 where a step left
-    contacts (the caller reads and clears it)."""
+    contacts (the caller reads and clears it). With ``sensors`` [B, nsensordata], row b
+    receives arena b's ``sensordata`` after each of its steps (one array to read, not B)."""
 
     def __init__(self, lib: Path, model: mujoco.MjModel, datas: Sequence[mujoco.MjData],
-                 ctrl: np.ndarray, step_fn: int) -> None:
-        if ctrl.shape != (len(datas), model.nu) or not ctrl.flags.c_contiguous \
-                or ctrl.dtype != np.float64:
-            raise ValueError(f"ctrl of shape {ctrl.shape}: must be C-contiguous float64 "
-                             f"[{len(datas)}, {model.nu}]")
+                 ctrl: np.ndarray, step_fn: int, sensors: np.ndarray | None = None) -> None:
+        for name, a, cols in (("ctrl", ctrl, model.nu), ("sensors", sensors, model.nsensordata)):
+            if a is not None and (a.shape != (len(datas), cols) or not a.flags.c_contiguous
+                                  or a.dtype != np.float64):
+                raise ValueError(f"{name} of shape {a.shape}: must be C-contiguous float64 "
+                                 f"[{len(datas)}, {cols}]")
         self._fn = ctypes.CDLL(str(lib)).mamtp_step_arenas
         self._fn.restype = ctypes.c_int
         self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
                              ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
-                             ctypes.c_void_p]
-        self._keep = (model, list(datas), ctrl)  # the addresses below stay valid
+                             ctypes.c_void_p, ctypes.c_void_p]
+        self._keep = (model, list(datas), ctrl, sensors)  # the addresses below stay valid
         self._step, self._model = step_fn, model._address
         self._datas = np.array([d._address for d in datas], dtype=np.uintp)
         self._ctrl = ctrl.ctypes.data
+        self._sensors = None if sensors is None else sensors.ctypes.data
         self.touched = np.zeros(len(datas), dtype=np.uint8)
         self._diverged = np.zeros(len(datas), dtype=np.int32)
 
@@ -99,12 +104,12 @@ class ArenaStepper:
         diverged = np.empty(len(idx), dtype=np.int32)  # own buffer: shares may run in threads
         count = self._fn(self._step, self._model, self._datas.ctypes.data, idx.ctypes.data,
                          len(idx), self._ctrl, half_dt, self.touched.ctypes.data,
-                         diverged.ctypes.data)
+                         diverged.ctypes.data, self._sensors)
         return [int(b) for b in diverged[:count]]
 
 
-def arena_stepper(model: mujoco.MjModel, datas: Sequence[mujoco.MjData],
-                  ctrl: np.ndarray) -> ArenaStepper | None:
+def arena_stepper(model: mujoco.MjModel, datas: Sequence[mujoco.MjData], ctrl: np.ndarray,
+                  sensors: np.ndarray | None = None) -> ArenaStepper | None:
     """An :class:`ArenaStepper` over ``datas``, or None where the loop cannot be compiled (a
     warning says why) or MuJoCo's library is not found."""
     lib_mj = _mujoco_library()
@@ -117,4 +122,4 @@ def arena_stepper(model: mujoco.MjModel, datas: Sequence[mujoco.MjData],
     if lib is None:
         return None
     step_fn = ctypes.cast(ctypes.CDLL(str(lib_mj)).mj_step, ctypes.c_void_p).value
-    return ArenaStepper(lib, model, datas, ctrl, step_fn)
+    return ArenaStepper(lib, model, datas, ctrl, step_fn, sensors)

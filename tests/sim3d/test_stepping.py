@@ -41,7 +41,8 @@ def _arenas(stepper: bool, monkeypatch: pytest.MonkeyPatch) -> Quadrotors:
 
 def test_the_c_loop_steps_like_the_python_loop(monkeypatch: pytest.MonkeyPatch):
     """Contacts, a divergence (MuJoCo resets that data) and the first step of an episode: the
-    same states, times, contact marks and diverged arenas, step after step."""
+    same states, times, contact marks and diverged arenas, step after step; the C loop's copy
+    of the sensors is every arena's own."""
     runs = []
     for stepper in (True, False):
         q = _arenas(stepper, monkeypatch)
@@ -49,6 +50,9 @@ def test_the_c_loop_steps_like_the_python_loop(monkeypatch: pytest.MonkeyPatch):
         for _ in range(20):
             contact = np.zeros(4, dtype=bool)
             diverged = q._step_arenas([0, 1, 2, 3], contact)
+            if stepper:  # the one array the navigator reads: every arena's sensordata
+                assert np.array_equal(q._sensors_all, np.stack([d.sensordata for d in q.datas]),
+                                      equal_nan=True)
             trace.append((diverged, contact.tolist(), [d.time for d in q.datas],
                           np.concatenate([d.qpos for d in q.datas]).copy(),
                           np.concatenate([d.qvel for d in q.datas]).copy()))
