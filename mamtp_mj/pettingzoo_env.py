@@ -95,7 +95,8 @@ class PursuitParallelEnv(ParallelEnv):
             return Pursuit2D(self.task, num_envs=1, seed=seed, auto_reset=False)
         from mamtp_mj.sim3d.pursuit3d import Pursuit3D
 
-        return Pursuit3D(self.task, seed=seed, **self._sim_kwargs)
+        visual = {"visual": self.render_mode is not None}  # the renderer draws env.model
+        return Pursuit3D(self.task, seed=seed, **{**visual, **self._sim_kwargs})
 
     # ---- copies ----
     def __getstate__(self) -> dict[str, Any]:

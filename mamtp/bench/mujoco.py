@@ -129,8 +129,9 @@ def _shipped():
 
 
 def _hover_datas(n: int, batch: int) -> tuple[mujoco.MjModel, list[mujoco.MjData]]:
-    """``batch`` hovering arenas of the n v n scene (sensors on), each rotor at hover thrust."""
-    scene = build_scene(n, n)
+    """``batch`` hovering arenas of the n v n scene (sensors on), each rotor at hover thrust;
+    built as the evaluation builds it (without the geoms that only show)."""
+    scene = build_scene(n, n, visual=False)
     model, data = _hover_data(scene, True)
     datas = [mujoco.MjData(model) for _ in range(batch)]
     for d in datas:

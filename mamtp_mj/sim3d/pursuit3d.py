@@ -34,16 +34,19 @@ class Pursuit3D(PursuitEpisode):
     ``Pursuit3D`` seeded ``seed[b]`` (its own generator, its own sensor-noise streams),
     whatever B. ``frame_hook`` (called with this environment after every physics step, for
     rendering) and the greying of captured evaders need B = 1. ``threads``: the arenas' physics
-    steps share this many threads (the same episodes; :meth:`close` stops them). The dynamics' scene, model,
-    data, controller, navigator and command chain are attributes of the same names.
+    steps share this many threads (the same episodes; :meth:`close` stops them). ``visual``:
+    the model keeps the geoms that only show, for rendering ``model`` (default: only with a
+    ``frame_hook``; the physics is the same either way, bit for bit). The dynamics' scene,
+    model, data, controller, navigator and command chain are attributes of the same names.
     """
 
     def __init__(self, task: TaskConfig, seed: int | Sequence[int] | None = None,
                  sensors: str = "rtk", sim: SimConfig | None = None,
                  frame_hook: Callable[[Pursuit3D], None] | None = None,
-                 num_envs: int = 1, auto_reset: bool = False, threads: int = 1) -> None:
+                 num_envs: int = 1, auto_reset: bool = False, threads: int = 1,
+                 visual: bool | None = None) -> None:
         on_frame = None if frame_hook is None else (lambda: frame_hook(self))
-        self.quads = q = Quadrotors(task, num_envs, sensors, sim, on_frame, threads)
+        self.quads = q = Quadrotors(task, num_envs, sensors, sim, on_frame, threads, visual)
         self.frame_hook = frame_hook
         self.sim, self.sensors, self.physics_per_step = q.sim, q.sensors, q.physics_per_step
         self.scene, self.model, self.datas, self.data = q.scene, q.model, q.datas, q.data

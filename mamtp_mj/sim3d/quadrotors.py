@@ -80,11 +80,13 @@ class Quadrotors:
     compiled model (no interaction between them) stepped one after the other with ``mj_step``;
     controller, sensors, estimator and command chain run once per call over all B x N quads.
     The pursuers perceive the estimate. ``on_frame`` (called after every physics step, for
-    rendering) and the greying of captured evaders need B = 1."""
+    rendering) and the greying of captured evaders need B = 1. ``visual``: the model keeps the
+    geoms that only show (default: only with ``on_frame``); without them the physics is the
+    same bit for bit, and faster (``build_scene``)."""
 
     def __init__(self, task: TaskConfig, num_envs: int = 1, sensors: str = "rtk",
                  sim: SimConfig | None = None, on_frame: Callable[[], None] | None = None,
-                 threads: int = 1) -> None:
+                 threads: int = 1, visual: bool | None = None) -> None:
         if sensors not in PRESETS:
             raise ValueError(f"sensors={sensors!r} is not allowed: one of {', '.join(PRESETS)}")
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
@@ -102,7 +104,8 @@ class Quadrotors:
         self.on_frame = on_frame
         self.scene: Scene = build_scene(task.n_pursuers, task.n_evaders,
                                         physics_timestep=self.sim.physics_timestep,
-                                        arena_radius=task.arena_radius)
+                                        arena_radius=task.arena_radius,
+                                        visual=on_frame is not None if visual is None else visual)
         self.model = self.scene.model
         self.datas = [self.scene.make_data() for _ in range(self.num_envs)]
         self.data = self.datas[0]

@@ -61,11 +61,13 @@ class QuadIndex:
     accel_adr: int  # first of 3 sensordata entries (m/s^2, body frame, specific force)
     collision_geom_id: int  # the one colliding geom (a sphere 0.2 m across)
     colour_geom_ids: tuple[int, ...]  # visible geoms in the role colour: hull, prop0..prop3
+    #   (none in a scene built without its visual geoms)
 
 
 @dataclass
 class Scene:
-    """A compiled scene: the MuJoCo model, its MJCF root and the per-quad index maps."""
+    """A compiled scene: the MuJoCo model, its MJCF root and the per-quad index maps.
+    ``visual`` False: compiled without the geoms that only show (``build_scene``)."""
 
     model: mujoco.MjModel
     mjcf_root: mjcf.RootElement
@@ -73,6 +75,7 @@ class Scene:
     n_evaders: int
     quads: tuple[QuadIndex, ...]
     arena_radius: float
+    visual: bool = True
 
     # ---- names and vectorised index arrays ----
     @property
@@ -243,12 +246,17 @@ def build_scene(
     n_evaders: int,
     physics_timestep: float = DEFAULT_PHYSICS_TIMESTEP,
     arena_radius: float = ARENA_MODEL_RADIUS,
+    visual: bool = True,
 ) -> Scene:
     """Compose the arena and ``n_pursuers`` + ``n_evaders`` quadrotors and compile the model.
 
     ``physics_timestep`` in s (0 < dt <= 0.01; default 0.002, 500 Hz); ``arena_radius`` in m
     rescales the border ring, floor and top camera. Pursuers are blue, evaders red; all quads
-    start at the world origin (use ``Scene.place``).
+    start at the world origin (use ``Scene.place``). ``visual`` False compiles the model
+    without the geoms that never collide (``contype`` and ``conaffinity`` 0: the quads' hulls,
+    arms and props, massless, and the arena's markings): the same physics bit for bit (the
+    bodies carry their own inertia; tested), in about three quarters of the time per step, for
+    evaluations that render nothing.
     """
     _check_count("n_pursuers", n_pursuers, 1)
     _check_count("n_evaders", n_evaders, 1)
@@ -278,9 +286,21 @@ def build_scene(
         frame = root.attach(quad)
         frame.add("freejoint", name="root")
     root.option.timestep = dt  # after attaching: attach() merges options, keeping the smallest
-    model = mujoco.MjModel.from_xml_string(root.to_xml_string(), assets=root.get_assets())
+    if visual:
+        model = mujoco.MjModel.from_xml_string(root.to_xml_string(), assets=root.get_assets())
+    else:
+        model = _without_visual_geoms(root)
     quads = tuple(_index_quad(model, role, i) for role, i in roles)
-    return Scene(model, root, n_pursuers, n_evaders, quads, radius)
+    return Scene(model, root, n_pursuers, n_evaders, quads, radius, bool(visual))
+
+
+def _without_visual_geoms(root: mjcf.RootElement) -> mujoco.MjModel:
+    """The model of ``root`` compiled without its geoms that never collide."""
+    spec = mujoco.MjSpec.from_string(root.to_xml_string(), assets=root.get_assets())
+    for geom in list(spec.geoms):
+        if geom.contype == 0 and geom.conaffinity == 0:
+            spec.delete(geom)
+    return spec.compile()
 
 
 def _id(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
@@ -320,5 +340,6 @@ def _index_quad(model: mujoco.MjModel, role: str, i: int) -> QuadIndex:
         gyro_adr=int(model.sensor_adr[gyro]),
         accel_adr=int(model.sensor_adr[accel]),
         collision_geom_id=_id(model, geom, f"{name}/collision"),
-        colour_geom_ids=tuple(_id(model, geom, f"{name}/{g}") for g in COLOUR_GEOMS),
+        colour_geom_ids=tuple(_id(model, geom, f"{name}/{g}") for g in COLOUR_GEOMS
+                              if mujoco.mj_name2id(model, geom, f"{name}/{g}") >= 0),
     )

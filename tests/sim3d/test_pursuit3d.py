@@ -25,7 +25,7 @@ from mamtp_mj.task import TaskConfig
 
 @pytest.fixture(scope="module")
 def env3d() -> Pursuit3D:
-    return Pursuit3D(TaskConfig(relative_speed=0.8), sensors="ideal")
+    return Pursuit3D(TaskConfig(relative_speed=0.8), sensors="ideal", visual=True)  # greyed evaders
 
 
 def test_the_quadrotors_are_a_dynamics_of_the_one_episode(env3d):

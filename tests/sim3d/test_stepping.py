@@ -7,8 +7,10 @@ import pytest
 
 from mamtp_mj.evaluation.eval3d import run_episodes_3d_ids
 from mamtp_mj.evaluation.scripted import pure_pursuit_policy
+from mamtp_mj.rules.events import Outcome
 from mamtp_mj.sim3d import quadrotors as quadrotors_module
-from mamtp_mj.sim3d.quadrotors import Quadrotors
+from mamtp_mj.sim3d.pursuit3d import Pursuit3D
+from mamtp_mj.sim3d.quadrotors import Quadrotors, SimConfig
 from mamtp_mj.sim3d.stepping import ArenaStepper, arena_stepper
 from mamtp_mj.task import TaskConfig
 
@@ -82,3 +84,26 @@ def test_no_compiler_leaves_the_python_loop(monkeypatch: pytest.MonkeyPatch, tmp
     with pytest.raises(ValueError, match="C-contiguous float64"):
         ArenaStepper(tmp_path, q.model, q.datas, np.zeros((2, q.model.nu)), 0)
     q.close()
+
+
+def test_the_geoms_that_only_show_change_nothing_simulated():
+    """Nine pursuers crowded without APF or safety layer under random turn commands (contacts,
+    collisions): the model without its visual geoms flies the same states, observations and
+    outcomes, bit for bit, as the model a renderer draws."""
+    task = TaskConfig(n_pursuers=9, n_evaders=9, relative_speed=0.8, max_steps=40, apf=False,
+                      observe_rates=False)
+    actions = np.random.default_rng(0).uniform(-1, 1, (40, 2, task.n_pursuers))
+    runs = []
+    for visual in (True, False):
+        env = Pursuit3D(task, seed=[0, 1], num_envs=2, sim=SimConfig(safety="off"), visual=visual)
+        assert env.scene.visual is visual and (env.model.ngeom > 200) is visual
+        trace = [env.reset()]
+        for a in actions:
+            if not env.active.any():
+                break
+            obs, _, _, _, info = env.step(a)
+            trace += [obs, env.true_states(), info["outcome"].copy()]
+        runs.append(trace)
+    assert Outcome.COLLISION in np.concatenate(runs[1][3::3])  # the case happened
+    for a, b in zip(*runs, strict=True):
+        assert np.array_equal(a, b)
