@@ -23,10 +23,15 @@ from mamtp_mj.task import TaskConfig
 
 
 def summarize_3d(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The 2D evaluation JSON plus ``crash_rate`` (already there), mean altitude and tracking error."""
+    """The 2D evaluation JSON plus ``crash_rate`` (already there), mean altitude and tracking
+    error, and ``safety_engaged_rate``: the share of episodes in which the safety layer changed
+    a pursuer's command at least once (in the others no pair came close, and the episode is
+    the one flown without the layer, bit for bit)."""
     out = summarize(records)
     out["mean_altitude_error"] = float(np.mean([r["altitude_error"] for r in records]))
     out["mean_tracking_error"] = float(np.mean([r["tracking_error"] for r in records]))
+    engaged = [r.get("safety_steps", 0) > 0 for r in records]
+    out["safety_engaged_rate"] = float(np.mean(engaged)) if engaged else 0.0
     return out
 
 
@@ -117,7 +122,8 @@ def _fly_episodes(env: Pursuit3D, task: TaskConfig, policy: Policy, first: list[
             e = slot_ep[k]
             records[e] = episode_record(env, int(k), e, int(info["outcome"][k]),
                                         altitude_error=float(np.mean(alt[k])),
-                                        tracking_error=float(np.mean(track[k])))
+                                        tracking_error=float(np.mean(track[k])),
+                                        safety_steps=int(info["safety_steps"][k]))
             alt[k], track[k] = [], []
             if progress is not None:
                 progress(1)

@@ -116,6 +116,9 @@ class Quadrotors:
         self._cos_tilt = math.cos(math.radians(self.sim.crash_tilt_deg))
         self.alt_err = np.zeros(self.num_envs)  # m, per environment: of the last step
         self.track_err = np.zeros(self.num_envs)  # m
+        # per environment: the policy steps of its episode at which the safety layer changed
+        # some pursuer's command (0 where no pair came close: the episode is the one without)
+        self.safety_steps = np.zeros(self.num_envs, dtype=np.int64)
         self._started = False  # the estimator has started (a first reset)
         self._greyed = np.zeros((self.num_envs, task.n_evaders), dtype=bool)
 
@@ -218,6 +221,7 @@ class Quadrotors:
         self.commands.reset(idx)
         self.alt_err[idx] = 0.0
         self.track_err[idx] = 0.0
+        self.safety_steps[idx] = 0
 
     def _act_rows(self) -> np.ndarray:
         """Indices of every quad's four rotor states in the concatenated ``act`` of the arenas."""
@@ -281,7 +285,9 @@ class Quadrotors:
         v_p = pursuer_velocity(est_p, head1, gather_targets(est_e, frame.assignment), task,
                                frame.has_target(), repulse_pos=est_p + self.sim.apf_lead * est_v)
         if self.safety is not None:  # the commanded velocity, minimally changed to keep apart
-            v_p = self.safety(est_p, est_v, v_p)
+            safe = self.safety(est_p, est_v, v_p)
+            self.safety_steps += np.any(safe != v_p, axis=(1, 2)) & frame.active
+            v_p = safe
         ref = self.controller.reference
         ref = true0[..., :2] if ref is None else ref.reshape(nb, -1, 2)
         ref_p, ref_e = ref[:, :n], ref[:, n:]
@@ -427,13 +433,16 @@ class Quadrotors:
     # ---- after the episode's rules ----
     def step_info(self, frame: Frame) -> dict[str, Any]:
         """Greys the newly captured evaders (B = 1: one model, shared colours) and reports the
-        step's ``altitude_error`` and ``tracking_error`` (m; floats when B = 1)."""
+        step's ``altitude_error`` and ``tracking_error`` (m; floats when B = 1) and each
+        episode's ``safety_steps`` so far ([B] ints: policy steps whose pursuer commands the
+        safety layer changed)."""
         if self.num_envs == 1:
             newly = ~frame.e_alive[0] & ~self._greyed[0]
             for k in np.flatnonzero(newly):
                 self.scene.set_captured(int(k))
             self._greyed[0] |= newly
-        return {"altitude_error": self.altitude_error, "tracking_error": self.tracking_error}
+        return {"altitude_error": self.altitude_error, "tracking_error": self.tracking_error,
+                "safety_steps": self.safety_steps.copy()}
 
     @property
     def altitude_error(self) -> float | np.ndarray:

@@ -115,7 +115,7 @@ def test_evaluate_3d_reports_the_2d_keys_and_3d_errors():
     out = evaluate_3d(task, pure_pursuit_policy(task), episodes=2, seed=0, sensors="rtk")
     for key in ("episodes", "success_rate", "mean_steps_success", "collision_rate",
                 "timeout_rate", "per_pursuer_return", "crash_rate", "mean_altitude_error",
-                "mean_tracking_error"):
+                "mean_tracking_error", "safety", "safety_engaged_rate"):
         assert key in out
     assert out["timeout_rate"] == 1.0 and 0 <= out["mean_altitude_error"] < 0.05
 

@@ -217,3 +217,24 @@ def test_the_3d_summary_names_the_filter(name):
     assert out["safety"] == name
     assert evaluate_3d(task, lambda obs: np.zeros(obs.shape[:-1]), 1, workers=1)["safety"] == \
         safety.DEFAULT
+
+
+def test_episodes_where_the_layer_never_acts_are_those_flown_without_it():
+    """``safety_steps`` counts the policy steps whose commands the layer changed; an episode
+    with none is, record for record, the episode flown with ``off`` (the layer returns the
+    commands bit for bit), and ``off`` never counts one."""
+    from mamtp_mj.evaluation.eval3d import run_episodes_3d_ids, summarize_3d
+    from mamtp_mj.evaluation.scripted import pure_pursuit_policy
+
+    task = TaskConfig(n_pursuers=4, n_evaders=4, relative_speed=0.8, max_steps=60,
+                      observe_rates=False)
+    policy = pure_pursuit_policy(task)
+    runs = {name: run_episodes_3d_ids(task, policy, range(6), seed=1, batch=6,
+                                      sim=SimConfig(safety=name)) for name in ("cbf", "off")}
+    engaged = [e for e, r in enumerate(runs["cbf"]) if r["safety_steps"] > 0]
+    assert 0 < len(engaged) < 6  # both kinds of episode happened
+    assert all(r["safety_steps"] == 0 for r in runs["off"])
+    for e, r in enumerate(runs["cbf"]):
+        if r["safety_steps"] == 0:
+            assert r == runs["off"][e]
+    assert summarize_3d(runs["cbf"])["safety_engaged_rate"] == len(engaged) / 6
