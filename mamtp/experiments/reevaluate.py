@@ -14,7 +14,8 @@ side with the sweep's own rows:
   ``{sim: report}`` of the re-evaluated sims), rewritten atomically as each unit finishes; a
   rerun skips the units with a ``done`` row;
 - ``baselines/<cell>.json``: the baselines' reports of a cell (once per cell);
-- ``reevaluation.json``: the settings, the commit and the figures drawn from it.
+- ``reevaluation.json``: the settings, the commits whose code evaluated its rows (``commit``
+  the last) and the figures drawn from it.
 
 The figures drawn from it (``DIR/reevaluations/<tag>/figN.{json,md,png}``) take each unit's
 re-evaluated sims from here and the others from the sweep's own rows. A re-evaluation with the
@@ -226,6 +227,19 @@ def pending_jobs(folder: Path, es: EvalSettings) -> list[Job]:
             or (j.seed is not None and (j.cell["id"], j.seed) not in rows)]
 
 
+def merged_meta(path: Path, es: EvalSettings, meta: dict[str, Any], ran: bool) -> dict[str, Any]:
+    """``reevaluation.json`` after one more call: the settings, ``meta``'s fields, the union of
+    the figures drawn from it so far, and ``commits``: every commit whose code evaluated some
+    of its rows (``commit``, the last of them; a call that evaluated nothing adds none)."""
+    before = json.loads(path.read_text()) if path.is_file() else {}
+    commits = list(before.get("commits") or ([before["commit"]] if before.get("commit") else []))
+    if ran and meta.get("commit") and meta["commit"] not in commits:
+        commits.append(meta["commit"])
+    figures = sorted({*before.get("figures", []), *meta.get("figures", [])})
+    return {"settings": es.to_dict(), **meta, "figures": figures,
+            "commit": commits[-1] if commits else meta.get("commit"), "commits": commits}
+
+
 def reevaluate(folder: str | Path, es: EvalSettings, workers: int = 1, progress: bool = True,
                meta: dict[str, Any] | None = None) -> int:
     """Re-evaluate the sweep folder ``folder`` with ``es`` (resumable, ``workers`` processes);
@@ -239,8 +253,8 @@ def reevaluate(folder: str | Path, es: EvalSettings, workers: int = 1, progress:
           f"estimated {duration(cost, 'core-')}, {duration(cost / max(1, workers))} on {workers} "
           f"worker(s); rows in {where}", file=sys.stderr)
     where.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(where / META, json.dumps({"settings": es.to_dict(), **(meta or {})},
-                                               indent=1) + "\n")
+    write_text_atomic(where / META, json.dumps(merged_meta(where / META, es, meta or {},
+                                                           ran=bool(todo)), indent=1) + "\n")
     rows = list(latest(read_rows(where / "results.jsonl")).values())
     failed = 0
     for job, result in _results(todo, workers, progress):

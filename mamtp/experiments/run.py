@@ -281,7 +281,9 @@ def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Pat
         meta_path = folder / META_FILE
         meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
         meta.setdefault("profile", profile.name)
-        meta["reevaluation"] = {"figure": figure.name, "settings": es.to_dict(), "commit": commit,
+        record = json.loads((target(folder, es) / "reevaluation.json").read_text())
+        meta["reevaluation"] = {"figure": figure.name, "settings": es.to_dict(),
+                                "commit": record.get("commit") or commit,  # the rows' code
                                 "rows": str(target(folder, es) / "results.jsonl")}
         paths = write_figure(figure, folder, out / "reevaluations" / es.tag(), meta, seeds,
                              rows_of=lambda rows, f=folder, e=es: overlay(f, e, rows))

@@ -128,3 +128,17 @@ def test_the_safety_filter_is_a_setting_of_the_reevaluation_and_names_its_folder
     assert off.tag() == "3d-100-rtk-off" and off.unit_settings(sweep)["safety"] == "off"
     with pytest.raises(ValueError, match="safety='nope' is not allowed: one of off, cbf"):
         settings_for(sweep, None, None, "nope")
+
+
+def test_the_reevaluation_record_keeps_every_figure_and_the_commits_that_evaluated(tmp_path):
+    from mamtp.experiments.reevaluate import EvalSettings, merged_meta
+
+    path, es = tmp_path / "reevaluation.json", EvalSettings(100, None, "rtk", 0)
+    first = merged_meta(path, es, {"figures": ["fig10"], "commit": "aaa"}, ran=True)
+    path.write_text(json.dumps(first))
+    second = merged_meta(path, es, {"figures": ["fig11"], "commit": "bbb"}, ran=False)
+    assert second["figures"] == ["fig10", "fig11"] and second["settings"] == es.to_dict()
+    assert second["commits"] == ["aaa"] and second["commit"] == "aaa"  # bbb evaluated nothing
+    path.write_text(json.dumps(second))
+    third = merged_meta(path, es, {"figures": ["fig10"], "commit": "ccc"}, ran=True)
+    assert third["commits"] == ["aaa", "ccc"] and third["commit"] == "ccc"
