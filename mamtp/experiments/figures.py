@@ -8,7 +8,7 @@ the pooled episodes' 95 % Wilson interval; 2D solid, MuJoCo dashed).
 <metric>: {mean, std, ci95, n_seeds[, wilson95]}}`` with lists aligned with ``x`` (None where
 nothing was measured; :mod:`mamtp.experiments.stats`), ``dao_engaged_fraction`` (per DAO cell,
 :mod:`mamtp.experiments.dao`), ``verdicts`` (:mod:`mamtp.experiments.verdicts`) and, for a
-re-evaluation, ``reevaluation`` and ``gap_3d_2d``. Learned points are the final policies
+re-evaluation, ``reevaluation``, ``gap_3d_2d`` and (a curve figure) ``final``. Learned points are the final policies
 (``policy.pt``); the curves of Fig. 10 and 11 are the training's own evaluations in 2D
 (``metrics.csv``) and its snapshots in MuJoCo. The scripted baselines are evaluated once per
 cell: their std is 0.
@@ -225,7 +225,10 @@ def figure_data(figure: Figure, res: Results, meta: dict[str, Any]) -> dict[str,
         if meta.get(key) is not None:
             data[key] = meta[key]
     if meta.get("reevaluation") is not None:  # the curves are the trainings': the final policies
-        data["gap_3d_2d"] = gaps(_final_series(figure, res) if figure.curves else series, len(xs))
+        finals = _final_series(figure, res) if figure.curves else series
+        if figure.curves:  # what the re-evaluation evaluated, with its episodes and intervals
+            data["final"] = finals
+        data["gap_3d_2d"] = gaps(finals, len(xs))
     return data
 
 
@@ -373,7 +376,25 @@ def _gap_table(data: dict[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
-TABLES = (_dao_table, _verdict_table, _gap_table)  # the optional sections of figN.md
+def _final_table(data: dict[str, Any]) -> list[str]:
+    """A re-evaluated curve figure's final policies: every metric, with the episodes."""
+    finals = data.get("final") or []
+    if not finals:
+        return []
+    lines = ["## final", "", "The final policies as re-evaluated: mean ± sample std over the "
+             "seeds [the seeds' 95 % t interval] W[the pooled episodes' 95 % Wilson interval]; "
+             "episodes per seed (in all).", "",
+             "| series | sim | " + " | ".join(METRICS) + " | episodes |",
+             "|---|---|" + "---|" * (len(METRICS) + 1)]
+    for s in finals:
+        n = s["n_episodes"]
+        eps = f"{'/'.join(map(str, n['per_seed'][0])) or '-'} ({n['total'][0]})"
+        lines.append(f"| {s['name']} | {s['sim']} | "
+                     + " | ".join(_cell_text(s[m], 0) for m in METRICS) + f" | {eps} |")
+    return [*lines, ""]
+
+
+TABLES = (_dao_table, _verdict_table, _final_table, _gap_table)  # optional sections of figN.md
 
 
 # ---- the plot ----

@@ -142,3 +142,19 @@ def test_the_reevaluation_record_keeps_every_figure_and_the_commits_that_evaluat
     path.write_text(json.dumps(second))
     third = merged_meta(path, es, {"figures": ["fig10"], "commit": "ccc"}, ran=True)
     assert third["commits"] == ["aaa", "ccc"] and third["commit"] == "ccc"
+
+
+def test_a_reevaluated_curve_figure_tables_its_finals_with_their_episodes():
+    from mamtp.experiments.figures import METRICS, _final_table
+
+    def stats(mean: float) -> dict:
+        return {"mean": [mean], "std": [0.01], "ci95": [[mean - 0.02, mean + 0.02]],
+                "wilson95": [[mean - 0.05, mean + 0.05]], "n_seeds": [3]}
+
+    final = {"name": "matd3", "sim": "3d", **{m: stats(0.5) for m in METRICS},
+             "n_episodes": {"per_seed": [[100, 100, 100]], "total": [300]}}
+    lines = _final_table({"final": [final]})
+    assert lines[0] == "## final"
+    row = next(line for line in lines if line.startswith("| matd3 |"))
+    assert row.endswith("| 100/100/100 (300) |") and "0.500 ± 0.010 [0.480, 0.520]" in row
+    assert _final_table({}) == []  # a grid figure has none
