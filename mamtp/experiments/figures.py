@@ -8,8 +8,8 @@ the pooled episodes' 95 % Wilson interval; 2D solid, MuJoCo dashed).
 <metric>: {mean, std, ci95, n_seeds[, wilson95]}}`` with lists aligned with ``x`` (None where
 nothing was measured; :mod:`mamtp.experiments.stats`), ``dao_engaged_fraction`` (per DAO cell,
 :mod:`mamtp.experiments.dao`), ``verdicts`` (:mod:`mamtp.experiments.verdicts`) and, for a
-re-evaluation, ``reevaluation``, ``gap_3d_2d`` and (a curve figure) ``final``. Learned points are the final policies
-(``policy.pt``); the curves of Fig. 10 and 11 are the training's own evaluations in 2D
+re-evaluation, ``reevaluation``, ``gap_3d_2d`` and (a curve figure) ``final``. Learned points
+are the final policies (``policy.pt``); the curves of Fig. 10 and 11 are the training's own evaluations in 2D
 (``metrics.csv``) and its snapshots in MuJoCo. The scripted baselines are evaluated once per
 cell: their std is 0.
 """
