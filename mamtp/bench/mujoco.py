@@ -17,6 +17,7 @@ import time
 import mujoco
 import numpy as np
 
+from mamtp.bench.threads import torch_threads
 from mamtp_mj.sim3d.estimator import Navigator
 from mamtp_mj.sim3d.scene import Scene, build_scene
 from mamtp_mj.sim3d.sensors import TruthReader, sensor_preset
@@ -224,14 +225,8 @@ def bench_eval3d(policy_steps: int = 150, batches: tuple[int, ...] = (1, 4, 16, 
     ``run_episodes_3d_ids`` per second at the best B, one process, one thread (``episodes``
     per team; default ``EPISODES``). The policy runs on one torch thread, as every 3D
     evaluation of the product runs it (on two, each small call cost 2 to 4 times as much)."""
-    import torch
-
-    threads_before = torch.get_num_threads()
-    torch.set_num_threads(1)  # as every 3D evaluation runs its policy (mamtp.cli, sweep units)
-    try:
+    with torch_threads(1):  # as every 3D evaluation runs its policy (mamtp.cli, sweep units)
         return _bench_eval3d(policy_steps, batches, episodes)
-    finally:
-        torch.set_num_threads(threads_before)
 
 
 def _bench_eval3d(policy_steps: int, batches: tuple[int, ...], episodes: dict[str, int] | None

@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from mamtp.bench.loop_matd3 import LoopMATD3
+from mamtp.bench.threads import torch_threads
 from mamtp.training.config import TrainConfig, load_config
 from mamtp.training.matd3 import MATD3, StackedMATD3, actor_prior_skip
 from mamtp.training.replay import Batch
@@ -71,10 +72,9 @@ def seed_batch_speedup(seeds: int = 4, episodes: int = 300, config: Path = SHIPP
     task, cfg = load_config(config)
     cfg = cfg.replace(episodes=episodes, eval_every=10**9, eval_episodes=1,
                       checkpoint_every=10**9, threads=1)
-    threads_before = torch.get_num_threads()
     alone: list[dict[str, Any]] = []
     t_alone = 0.0
-    with tempfile.TemporaryDirectory() as tmp:
+    with torch_threads(), tempfile.TemporaryDirectory() as tmp:  # train() sets its own
 
         def run_alone(seed_list: range) -> None:
             nonlocal t_alone
@@ -89,7 +89,6 @@ def seed_batch_speedup(seeds: int = 4, episodes: int = 300, config: Path = SHIPP
                                   list(range(seeds)))
         t_side = time.perf_counter() - t0
         run_alone(range(seeds // 2, seeds))
-    torch.set_num_threads(threads_before)
     if [r["updates"] for r in alone] != [r["updates"] for r in side]:
         raise RuntimeError("side-by-side runs differ from the runs alone (update counts)")
     return {f"seed_batch_speedup_{seeds}": t_alone / t_side,
@@ -135,24 +134,23 @@ def bench_train(episodes: int = 200, quick: bool = False) -> dict[str, Any]:
     seeds side by side (:func:`seed_batch_speedup`, 300 episodes; 120 with ``quick``)."""
     task, cfg = load_config(SHIPPED_CONFIG)
     n, d = task.n_pursuers, task.obs_dim
-    threads_before = torch.get_num_threads()
     out: dict[str, Any] = {"threads": cfg.threads, "batch_size": cfg.batch_size,
                            "hidden": list(cfg.hidden), "num_envs": cfg.num_envs,
                            "updates_per_step": cfg.updates_per_step}
-    torch.set_num_threads(cfg.threads)
     skip = actor_prior_skip(cfg, task)
-    out.update(updates_per_second(cfg, n, d, seconds=1.0 if quick else 3.0, actor_skip=skip))
-    for threads in (1, 2):
-        torch.set_num_threads(threads)
-        for batch in ((256,) if quick else (256, 1024)):
-            rate = updates_per_second(cfg.replace(batch_size=batch), n, d, actor_skip=skip,
-                                      seconds=0.5 if quick else 1.5, rounds=1)
-            out[f"updates_per_s_threads{threads}_batch{batch}"] = rate["updates_per_s_batched"]
-    torch.set_num_threads(1)
-    for batch in (32, 256):  # the update alone: per-call overhead (32) vs compute (256)
-        out[f"stacked_update_speedup_4_batch{batch}"] = stacked_update_speedup(
-            cfg.replace(batch_size=batch), n, d, seconds=0.5 if quick else 2.0, actor_skip=skip)
-    torch.set_num_threads(threads_before)
+    with torch_threads(cfg.threads):
+        out.update(updates_per_second(cfg, n, d, seconds=1.0 if quick else 3.0, actor_skip=skip))
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            for batch in ((256,) if quick else (256, 1024)):
+                rate = updates_per_second(cfg.replace(batch_size=batch), n, d, actor_skip=skip,
+                                          seconds=0.5 if quick else 1.5, rounds=1)
+                out[f"updates_per_s_threads{threads}_batch{batch}"] = rate["updates_per_s_batched"]
+        torch.set_num_threads(1)
+        for batch in (32, 256):  # the update alone: per-call overhead (32) vs compute (256)
+            out[f"stacked_update_speedup_4_batch{batch}"] = stacked_update_speedup(
+                cfg.replace(batch_size=batch), n, d, seconds=0.5 if quick else 2.0,
+                actor_skip=skip)
 
     from mamtp.training.run import train
 

@@ -20,7 +20,7 @@ import csv
 import json
 import math
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -225,9 +225,9 @@ def figure_data(figure: Figure, res: Results, meta: dict[str, Any]) -> dict[str,
         if meta.get(key) is not None:
             data[key] = meta[key]
     if meta.get("reevaluation") is not None:  # the curves are the trainings': the final policies
-        finals = _final_series(figure, res) if figure.curves else series
+        finals = series
         if figure.curves:  # what the re-evaluation evaluated, with its episodes and intervals
-            data["final"] = finals
+            finals = data["final"] = _final_series(figure, res)
         data["gap_3d_2d"] = gaps(finals, len(xs))
     return data
 
@@ -330,34 +330,34 @@ def _reevaluation_line(meta: dict[str, Any]) -> str:
             f"`{meta.get('commit')}`): {shown}; rows in `{meta.get('rows')}`.")
 
 
+def _section(title: str, intro: str, columns: Sequence[Any], rows: Iterable[Sequence[Any]]
+             ) -> list[str]:
+    """An optional section of ``figN.md``: its heading, one paragraph and a table."""
+    return [f"## {title}", "", intro, "", "| " + " | ".join(map(str, columns)) + " |",
+            "|" + "---|" * len(columns), *("| " + " | ".join(map(str, r)) + " |" for r in rows),
+            ""]
+
+
 def _dao_table(data: dict[str, Any]) -> list[str]:
     dao = data.get("dao_engaged_fraction") or {}
     if not dao:
         return []
-    lines = ["## dao_engaged_fraction", "", "The share of each DAO cell's training updates made "
-             "while DAO's leader acted (Algorithm 1 starts it once the replay is full), per seed "
-             "and the mean.", "", "| cell | seeds | mean |", "|---|---|---|"]
-    for cell, entry in dao.items():
-        per = ", ".join("-" if f is None else f"{f:.3f}" for f in entry["per_seed"].values())
-        mean = "-" if entry["mean"] is None else f"{entry['mean']:.3f}"
-        lines.append(f"| {cell} | {per} | {mean} |")
-    return [*lines, ""]
+    rows = [(cell, ", ".join("-" if f is None else f"{f:.3f}" for f in e["per_seed"].values()),
+             "-" if e["mean"] is None else f"{e['mean']:.3f}") for cell, e in dao.items()]
+    return _section("dao_engaged_fraction", "The share of each DAO cell's training updates made "
+                    "while DAO's leader acted (Algorithm 1 starts it once the replay is full), "
+                    "per seed and the mean.", ["cell", "seeds", "mean"], rows)
 
 
 def _verdict_table(data: dict[str, Any]) -> list[str]:
     verdicts = data.get("verdicts") or []
     if not verdicts:
         return []
-    xs = data["x"]["values"]
-    lines = ["## verdicts", "", "A difference is called where the two series' intervals are "
-             "apart on every measure (docs/experiments.md, Verdicts): `>` / `<` the first is "
-             "higher / lower, `~` not called, `?` not enough data.", "",
-             "| pair | sim | metric | " + " | ".join(map(str, xs)) + " |",
-             "|---|---|---|" + "---|" * len(xs)]
-    for v in verdicts:
-        lines.append(f"| {v['a']} vs {v['b']} | {v['sim']} | {v['metric']} | "
-                     + " | ".join(v["calls"]) + " |")
-    return [*lines, ""]
+    rows = [(f"{v['a']} vs {v['b']}", v["sim"], v["metric"], *v["calls"]) for v in verdicts]
+    return _section("verdicts", "A difference is called where the two series' intervals are "
+                    "apart on every measure (docs/experiments.md, Verdicts): `>` / `<` the first "
+                    "is higher / lower, `~` not called, `?` not enough data.",
+                    ["pair", "sim", "metric", *data["x"]["values"]], rows)
 
 
 def _gap_table(data: dict[str, Any]) -> list[str]:
@@ -365,15 +365,11 @@ def _gap_table(data: dict[str, Any]) -> list[str]:
     if not gaps:
         return []
     xs = data["x"]["values"] if len(gaps[0]["gap"]) == len(data["x"]["values"]) else ["final"]
-    lines = ["## gap_3d_2d", "", "MuJoCo minus the 2D model, per series and point: the "
-             "difference of the means over the seeds (3d - 2d; a curve figure: of the final "
-             "policies).", "",
-             "| series | metric | " + " | ".join(map(str, xs)) + " |",
-             "|---|---|" + "---|" * len(xs)]
-    for g in gaps:
-        cells = ["-" if v is None else f"{v:+.3f}" for v in g["gap"]]
-        lines.append(f"| {g['name']} | {g['metric']} | " + " | ".join(cells) + " |")
-    return [*lines, ""]
+    rows = [(g["name"], g["metric"], *("-" if v is None else f"{v:+.3f}" for v in g["gap"]))
+            for g in gaps]
+    return _section("gap_3d_2d", "MuJoCo minus the 2D model, per series and point: the "
+                    "difference of the means over the seeds (3d - 2d; a curve figure: of the "
+                    "final policies).", ["series", "metric", *xs], rows)
 
 
 def _final_table(data: dict[str, Any]) -> list[str]:
@@ -381,17 +377,15 @@ def _final_table(data: dict[str, Any]) -> list[str]:
     finals = data.get("final") or []
     if not finals:
         return []
-    lines = ["## final", "", "The final policies as re-evaluated: mean ± sample std over the "
-             "seeds [the seeds' 95 % t interval] W[the pooled episodes' 95 % Wilson interval]; "
-             "episodes per seed (in all).", "",
-             "| series | sim | " + " | ".join(METRICS) + " | episodes |",
-             "|---|---|" + "---|" * (len(METRICS) + 1)]
+    rows = []
     for s in finals:
         n = s["n_episodes"]
         eps = f"{'/'.join(map(str, n['per_seed'][0])) or '-'} ({n['total'][0]})"
-        lines.append(f"| {s['name']} | {s['sim']} | "
-                     + " | ".join(_cell_text(s[m], 0) for m in METRICS) + f" | {eps} |")
-    return [*lines, ""]
+        rows.append((s["name"], s["sim"], *(_cell_text(s[m], 0) for m in METRICS), eps))
+    return _section("final", "The final policies as re-evaluated: mean ± sample std over the "
+                    "seeds [the seeds' 95 % t interval] W[the pooled episodes' 95 % Wilson "
+                    "interval]; episodes per seed (in all).",
+                    ["series", "sim", *METRICS, "episodes"], rows)
 
 
 TABLES = (_dao_table, _verdict_table, _final_table, _gap_table)  # optional sections of figN.md

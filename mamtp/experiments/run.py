@@ -248,6 +248,7 @@ def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Pat
     ``out/reevaluations/<settings tag>/``; the exit code (1: an evaluation failed)."""
     from mamtp.experiments.figures import write_figure
     from mamtp.experiments.reevaluate import (
+        META,
         ReevaluateError,
         default_workers,
         overlay,
@@ -281,7 +282,7 @@ def run_reevaluation(figures: Sequence[Figure], profile: Profile, out: str | Pat
         meta_path = folder / META_FILE
         meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
         meta.setdefault("profile", profile.name)
-        record = json.loads((target(folder, es) / "reevaluation.json").read_text())
+        record = json.loads((target(folder, es) / META).read_text())
         meta["reevaluation"] = {"figure": figure.name, "settings": es.to_dict(),
                                 "commit": record.get("commit") or commit,  # the rows' code
                                 "rows": str(target(folder, es) / "results.jsonl")}

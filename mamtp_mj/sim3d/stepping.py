@@ -97,7 +97,6 @@ class ArenaStepper:
         self._ctrl = ctrl.ctypes.data
         self._sensors = None if sensors is None else sensors.ctypes.data
         self.touched = np.zeros(len(datas), dtype=np.uint8)
-        self._diverged = np.zeros(len(datas), dtype=np.int32)
 
     def step(self, arenas: np.ndarray, half_dt: float) -> list[int]:
         idx = np.ascontiguousarray(arenas, dtype=np.int32)
