@@ -17,46 +17,15 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from scipy import stats as sps
+from mamtp_mj.evaluation.intervals import RATES, sample_std, t_interval, wilson
 
-RATES = ("success_rate", "collision_rate", "timeout_rate")
-LEVEL = 0.95
-Z = float(sps.norm.ppf(0.5 + LEVEL / 2))  # 1.959963984540054
+__all__ = ["RATES", "list_stats", "point_stats", "sample_std", "t_interval", "wilson"]
+
 DIGITS = 6
 
 
 def _round(v: float | None) -> float | None:
     return None if v is None else round(v, DIGITS)
-
-
-def t_interval(values: Sequence[float]) -> tuple[float, float] | None:
-    """The 95 % t interval of the mean of ``values`` (None for fewer than two)."""
-    k = len(values)
-    if k < 2:
-        return None
-    mean = sum(values) / k
-    sd = sample_std(values)
-    half = float(sps.t.ppf(0.5 + LEVEL / 2, k - 1)) * sd / math.sqrt(k)
-    return mean - half, mean + half
-
-
-def sample_std(values: Sequence[float]) -> float | None:
-    """The sample std (ddof = 1) of ``values`` (None for fewer than two)."""
-    k = len(values)
-    if k < 2:
-        return None
-    mean = sum(values) / k
-    return math.sqrt(sum((v - mean) ** 2 for v in values) / (k - 1))
-
-
-def wilson(successes: float, n: int) -> tuple[float, float] | None:
-    """The 95 % Wilson score interval of a rate of ``successes`` (rounded to a count) in ``n``
-    trials (None for n = 0): ``(p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)``,
-    computed by SciPy's ``binomtest(...).proportion_ci(method="wilson")``."""
-    if n <= 0:
-        return None
-    ci = sps.binomtest(round(successes), n).proportion_ci(confidence_level=LEVEL, method="wilson")
-    return float(ci.low), float(ci.high)
 
 
 def _pair(interval: tuple[float, float] | None) -> list[float] | None:

@@ -104,13 +104,18 @@ def evaluate_2d(
     progress: bool = False,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` for ``episodes`` 2D episodes; the JSON summary of ``summarize``."""
+    return summarize(run_episodes_2d_bar(task, policy, episodes, seed, progress, num_envs))
+
+
+def run_episodes_2d_bar(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
+                        progress: bool = False, num_envs: int = 64) -> list[dict[str, Any]]:
+    """:func:`run_episodes_2d`, with a progress bar over the episodes if ``progress``."""
     if not progress:
-        return summarize(run_episodes_2d(task, policy, episodes, seed, num_envs))
+        return run_episodes_2d(task, policy, episodes, seed, num_envs)
     from tqdm import tqdm
 
     with tqdm(total=episodes, desc="eval 2d", unit="ep", leave=False) as bar:
-        records = run_episodes_2d(task, policy, episodes, seed, num_envs, progress=bar.update)
-    return summarize(records)
+        return run_episodes_2d(task, policy, episodes, seed, num_envs, progress=bar.update)
 
 
 def nan_to_none(value: Any) -> Any:

@@ -168,7 +168,20 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
                 sensors: str = "rtk", sim: SimConfig | None = None,
                 progress: bool = False, workers: int | None = None,
                 batch: int | None = None, threads: int | None = None) -> dict[str, Any]:
-    """Evaluate ``policy`` for ``episodes`` MuJoCo episodes (the 2D evaluation's episode seeds).
+    """The summary (:func:`summarize_3d`, naming the safety filter ``safety`` of ``sim``) of
+    :func:`evaluate_3d_records`'s episodes."""
+    records = evaluate_3d_records(task, policy, episodes, seed, sensors, sim, progress, workers,
+                                  batch, threads)
+    return {**summarize_3d(records), "safety": (sim or SimConfig()).safety}
+
+
+def evaluate_3d_records(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
+                        sensors: str = "rtk", sim: SimConfig | None = None,
+                        progress: bool = False, workers: int | None = None,
+                        batch: int | None = None, threads: int | None = None
+                        ) -> list[dict[str, Any]]:
+    """The records of ``policy``'s ``episodes`` MuJoCo episodes (the 2D evaluation's episode
+    seeds), in episode order.
 
     ``workers`` processes share the episodes (default: one per CPU core, at most 4; 1 runs
     in this process), each taking the next episode whenever one of its ``batch`` slots is free
@@ -177,8 +190,7 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     at least 1; with ``workers`` given, 1); every
     episode's result is the same whichever process runs it, whatever the batch and threads.
     With ``progress``, an evaluation estimated above ``ESTIMATE_ABOVE_S`` prints its estimate
-    first (stderr), and a bar shows the episodes as they end. The summary names the safety
-    filter (``safety``, of ``sim``).
+    first (stderr), and a bar shows the episodes as they end.
     """
     if episodes < 1:
         raise ValueError(f"episodes={episodes} is not allowed: must be at least 1")
@@ -214,7 +226,7 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     finally:
         if bar is not None:
             bar.close()
-    return {**summarize_3d(records), "safety": (sim or SimConfig()).safety}
+    return records
 
 
 def _print_estimate(task: TaskConfig, episodes: int, workers: int) -> None:

@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from mamtp_mj.evaluation.episodes import evaluate_2d, nan_to_none
+from mamtp_mj.evaluation.episodes import nan_to_none, run_episodes_2d_bar, summarize
+from mamtp_mj.evaluation.intervals import episode_intervals
 from mamtp_mj.files import save_figure, write_text_atomic
 from mamtp_mj.task import TaskConfig
 
@@ -19,15 +20,18 @@ COMPARED = ("success_rate", "mean_steps_success", "collision_rate", "timeout_rat
 def compare(task: TaskConfig, policy: Callable, episodes: int, seed: int = 0,
             sensors: str = "rtk", progress: bool = False, safety: str | None = None
             ) -> dict[str, Any]:
-    """``{"2d": eval JSON, "3d": eval JSON, "diff": 3d - 2d for the compared keys}``; MuJoCo
-    with the safety filter ``safety`` (default :data:`mamtp_mj.sim3d.safety.DEFAULT`)."""
-    from mamtp_mj.evaluation.eval3d import evaluate_3d
+    """``{"2d": eval JSON, "3d": eval JSON, "diff": 3d - 2d for the compared keys, "ci95":
+    {"2d": ..., "3d": ...}}``, the last each figure's 95 % interval over the episodes
+    (:func:`mamtp_mj.evaluation.intervals.episode_intervals`); MuJoCo with the safety filter
+    ``safety`` (default :data:`mamtp_mj.sim3d.safety.DEFAULT`)."""
+    from mamtp_mj.evaluation.eval3d import evaluate_3d_records, summarize_3d
     from mamtp_mj.sim3d.quadrotors import SimConfig
 
-    two = evaluate_2d(task, policy, episodes, seed=seed, progress=progress)
+    records_2d = run_episodes_2d_bar(task, policy, episodes, seed, progress)
     sim = SimConfig() if safety is None else SimConfig(safety=safety)
-    three = evaluate_3d(task, policy, episodes, seed=seed, sensors=sensors, progress=progress,
-                        sim=sim)
+    records_3d = evaluate_3d_records(task, policy, episodes, seed=seed, sensors=sensors,
+                                     progress=progress, sim=sim)
+    two, three = summarize(records_2d), {**summarize_3d(records_3d), "safety": sim.safety}
     diff = {}
     for key in COMPARED:
         a, b = two.get(key), three.get(key)
@@ -36,17 +40,28 @@ def compare(task: TaskConfig, policy: Callable, episodes: int, seed: int = 0,
         diff["mean_steps_success_relative"] = (three["mean_steps_success"] /
                                                two["mean_steps_success"] - 1.0)
     return {"episodes": episodes, "seed": seed, "sensors": sensors, "safety": sim.safety,
-            "2d": two, "3d": three, "diff": diff}
+            "2d": two, "3d": three, "diff": diff,
+            "ci95": {"2d": episode_intervals(records_2d), "3d": episode_intervals(records_3d)}}
 
 
 def table(result: dict[str, Any]) -> str:
-    """The side-by-side text table."""
-    lines = [f"{'':<20}{'2D':>10}{'3D':>10}{'3D - 2D':>10}"]
+    """The side-by-side text table, with each figure's 95 % interval over the episodes where
+    the result has them."""
+    ci = result.get("ci95", {})
+    lines = [f"{'':<20}{'2D':>10}{'3D':>10}{'3D - 2D':>10}{'2D 95 %':>20}{'3D 95 %':>20}"]
     for key in COMPARED:
         cells = [result["2d"].get(key), result["3d"].get(key), result["diff"].get(key)]
         text = "".join(f"{'-':>10}" if v is None else f"{v:>10.3f}" for v in cells)
+        for sim in ("2d", "3d"):
+            interval = ci.get(sim, {}).get(key)
+            text += f"{'':>20}" if interval is None else f"{_interval(interval):>20}"
         lines.append(f"{key:<20}{text}")
     return "\n".join(lines)
+
+
+def _interval(interval: list[float]) -> str:
+    digits = 1 if max(abs(v) for v in interval) >= 10 else 3
+    return f"[{interval[0]:.{digits}f}, {interval[1]:.{digits}f}]"
 
 
 def write_json(result: dict[str, Any], path: str | Path) -> Path:
@@ -66,16 +81,29 @@ def bar_chart(result: dict[str, Any], path: str | Path) -> Path:
     x = np.arange(len(rates))
     for k, (sim, colour) in enumerate((("2d", "tab:blue"), ("3d", "tab:orange"))):
         values = [result[sim].get(r) or 0.0 for r in rates]
-        ax1.bar(x + (k - 0.5) * 0.38, values, 0.38, label=sim.upper(), color=colour)
+        ci = result.get("ci95", {}).get(sim, {})
+        ax1.bar(x + (k - 0.5) * 0.38, values, 0.38, label=sim.upper(), color=colour,
+                yerr=_error_bars(values, [ci.get(r) for r in rates]), capsize=3)
         steps = result[sim].get("mean_steps_success") or 0.0
-        ax2.bar(k, steps, 0.6, color=colour)
+        ax2.bar(k, steps, 0.6, color=colour, capsize=3,
+                yerr=_error_bars([steps], [ci.get("mean_steps_success")]))
     ax1.set_xticks(x, [r.replace("_rate", "") for r in rates])
     ax1.set_ylim(0, 1.05)
     ax1.set_ylabel("rate")
     ax1.legend()
     ax2.set_xticks([0, 1], ["2D", "3D"])
     ax2.set_ylabel("mean steps (successes)")
+    bars = ", bars: 95 % intervals" if "ci95" in result else ""
     fig.suptitle(f"sim-to-sim, {result['episodes']} episodes, seed {result['seed']}, "
-                 f"{result['sensors']} sensors")
+                 f"{result['sensors']} sensors{bars}")
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
+
+
+def _error_bars(values: list[float], intervals: list[list[float] | None]) -> np.ndarray:
+    """Matplotlib's [2, k] below/above distances of each value to its interval (0 without)."""
+    out = np.zeros((2, len(values)))
+    for k, (v, ci) in enumerate(zip(values, intervals, strict=True)):
+        if ci is not None:
+            out[:, k] = max(v - ci[0], 0.0), max(ci[1] - v, 0.0)
+    return out

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from mamtp.cli import main
+from mamtp_mj.evaluation.intervals import wilson
 
 
 def test_eval_pursuit_json_has_the_documented_keys(capsys):
@@ -85,6 +86,10 @@ def test_eval_3d_and_sim2sim_write_their_json_and_png(capsys, tmp_path):
     result = json.loads(capsys.readouterr().out)
     assert set(result) >= {"2d", "3d", "diff"}
     assert result["diff"]["timeout_rate"] == result["3d"]["timeout_rate"] - result["2d"]["timeout_rate"]
+    for sim in ("2d", "3d"):  # every episode times out at 6 steps: Wilson of 2 in 2 and 0 in 2
+        assert result["ci95"][sim]["timeout_rate"] == pytest.approx(list(wilson(2, 2)))
+        assert result["ci95"][sim]["success_rate"] == pytest.approx(list(wilson(0, 2)))
+        assert result["ci95"][sim]["mean_steps_success"] is None
     assert json.loads((tmp_path / "sim2sim.json").read_text())["episodes"] == 2
     assert (tmp_path / "sim2sim.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
