@@ -94,8 +94,9 @@ def bar_chart(result: dict[str, Any], path: str | Path) -> Path:
     ax2.set_xticks([0, 1], ["2D", "3D"])
     ax2.set_ylabel("mean steps (successes)")
     bars = ", bars: 95 % intervals" if "ci95" in result else ""
+    safety = f", safety {result['safety']}" if "safety" in result else ""
     fig.suptitle(f"sim-to-sim, {result['episodes']} episodes, seed {result['seed']}, "
-                 f"{result['sensors']} sensors{bars}")
+                 f"{result['sensors']} sensors{safety}{bars}")
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
 
