@@ -4,8 +4,8 @@
 collisions, the reward of Eq. 5 to 7, the outcomes, the reassignments and the auto-reset, for
 ``B`` environments as ``[B, ...]`` arrays. How the agents move between two policy steps, and
 what the pursuers perceive of the positions, is a :class:`Dynamics`: the paper's 2D kinematics
-(``mamtp_mj.sim2d.pursuit2d``), the lagged 2D model (``mamtp_mj.sim2d.lagged2d``) and the
-MuJoCo quadrotors (``mamtp_mj.sim3d.quadrotors``) each implement it, and the episode drives it.
+(``mamtp_mj.sim2d.pursuit2d``) and the MuJoCo quadrotors (``mamtp_mj.sim3d.quadrotors``) each
+implement it, and the episode drives it.
 """
 
 from __future__ import annotations

@@ -84,6 +84,7 @@ class Removed(NamedTuple):
 
 
 TRIED_COMMIT = "977c9c0"  # the last commit with the five learner options tried and not kept
+LAGGED_COMMIT = "50f0ca7"  # the last commit with the lagged 2D training model (remedy_v1.0)
 
 # Options removed from TrainConfig after their trials (docs/training.md), each with its "off"
 # value and the last commit that had it (``git checkout COMMIT`` reruns a config that sets it).
@@ -97,6 +98,8 @@ REMOVED_OPTIONS: dict[str, Removed] = {
     "shared_actor": Removed(False, TRIED_COMMIT),  # one actor's parameters for every pursuer
     "actor_others": Removed("batch", TRIED_COMMIT),  # the others' current actions in actor steps
     "reward_scale": Removed(1.0, TRIED_COMMIT),  # the critics' reward times this
+    "velocity_lag": Removed(0.0, LAGGED_COMMIT),  # s: the lagged 2D model's velocity lag
+    "apf_lead": Removed(0.0, LAGGED_COMMIT),  # s: its APF repulsion from predicted positions
 }
 
 
@@ -153,11 +156,6 @@ class TrainConfig:
     collision_margin: float = 0.0  # training-only, m: the training environments judge a
     #   pursuer-pursuer collision at body_diameter + this centre distance (evaluation keeps the
     #   task's); a policy that keeps this much room flies in MuJoCo as in 2D (docs/pursuit3d.md)
-    velocity_lag: float = 0.0  # training-only, s: the training environments' agents answer their
-    #   velocity commands with this first-order lag (mamtp_mj.sim2d.lagged2d; 0 = the paper's model),
-    #   as a quadrotor does; evaluation keeps the task's model (docs/pursuit3d.md)
-    apf_lead: float = 0.0  # training-only, s: pursuers repel each other from their positions
-    #   predicted this far ahead, as in Pursuit3D (SimConfig.apf_lead)
     critic_grad_clip: float = 0.0  # learner-only: each critic network's gradient is scaled to an
     #   L2 norm of at most this before its Adam step (0: no clipping, the paper)
     average_last: float = 0.0  # learner-only: the final policy (policy.pt) is the mean of the
@@ -234,7 +232,6 @@ def _validate(c: TrainConfig) -> None:
     check(c, "warmup_steps", lambda v: v >= 0, "must be >= 0")
     check(c, "gamma", lambda v: 0.0 <= v < 1.0, "must be in [0, 1)")
     check(c, "tau", lambda v: 0.0 < v <= 1.0, "must be in (0, 1]")
-    check(c, ("apf_lead", "velocity_lag"), lambda v: v >= 0, "must be >= 0 (s)")
     check(c, "collision_margin", lambda v: v >= 0, "must be >= 0 (m)")
     check(c, "turn_penalty", lambda v: v >= 0, "must be >= 0")
     check(c, ("actor_lr", "critic_lr"), lambda v: v > 0, "must be positive")

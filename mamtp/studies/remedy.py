@@ -4,12 +4,13 @@ at relative speed 1.0").
 
     python -m mamtp.studies.remedy results/remedy_v1.0 [--baseline matd3]
 
-Reads ``DIR/results.jsonl`` (the sweep ``configs/sweeps/remedy_v1.0.toml``: every series on
-the same fresh seeds, each final policy evaluated on the same 2D and MuJoCo episodes) and
-writes ``DIR/remedy.json`` and ``DIR/remedy.md``: per series its 2D and 3D success and
-timeout rates (mean, sample std over the seeds, the seeds' 95 % t interval, the pooled
-episodes' 95 % Wilson interval) and the gap 3D - 2D in success (per seed, then the same
-statistics).
+Reads ``DIR/results.jsonl`` (the sweep ``remedy_v1.0``: every series on the same fresh seeds,
+each final policy evaluated on the same 2D and MuJoCo episodes; its config,
+``50f0ca7:configs/sweeps/remedy_v1.0.toml``, sets the lagged 2D model's options, removed since:
+it is reproducible from commit 50f0ca7, ``git checkout 50f0ca7``) and writes
+``DIR/remedy.json`` and ``DIR/remedy.md``: per series its 2D and 3D success and timeout rates
+(mean, sample std over the seeds, the seeds' 95 % t interval, the pooled episodes' 95 % Wilson
+interval) and the gap 3D - 2D in success (per seed, then the same statistics).
 
 The goal, for each candidate against the baseline: **the gap halved** (the candidate's mean
 gap at least half the baseline's way back to 0: gap_c >= gap_b / 2) **with its 2D success

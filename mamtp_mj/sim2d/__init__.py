@@ -1,1 +1,1 @@
-"""The batched 2D model of the task (``[B, ...]`` arrays), and its lagged variant for training."""
+"""The batched 2D model of the task (``[B, ...]`` arrays): the paper's kinematics."""

@@ -1,7 +1,7 @@
 """The task's episode apart from its dynamics: one ``PursuitEpisode`` driving any ``Dynamics``.
 
 A scripted fake dynamics drives the episode through hand-checked captures, collisions, crashes,
-timeouts and restarts; the 2D dynamics implement the interface (the MuJoCo one:
+timeouts and restarts; the 2D kinematics implement the interface (the MuJoCo one:
 tests/sim3d/test_pursuit3d.py).
 """
 
@@ -15,7 +15,6 @@ import pytest
 
 from mamtp_mj.episode import Dynamics, Frame, Motion, PursuitEpisode
 from mamtp_mj.rules.events import Outcome, observe
-from mamtp_mj.sim2d.lagged2d import LaggedKinematics2D, LaggedPursuit2D
 from mamtp_mj.sim2d.pursuit2d import Kinematics2D, Pursuit2D
 from mamtp_mj.task import TaskConfig
 
@@ -74,20 +73,19 @@ def _place(env, p_pos, e_pos, assignment):
 
 def test_the_2d_dynamics_implement_the_interface():
     task = TaskConfig()
-    for dyn in (Kinematics2D(task, 2), LaggedKinematics2D(task, 2, velocity_lag=0.1)):
-        assert isinstance(dyn, Dynamics) and dyn.num_envs == 2
-        for name in PROTOCOL_METHODS:
-            assert (list(inspect.signature(getattr(dyn, name)).parameters)
-                    == list(inspect.signature(getattr(Dynamics, name)).parameters)[1:]), name
+    dyn = Kinematics2D(task, 2)
+    assert isinstance(dyn, Dynamics) and dyn.num_envs == 2
+    for name in PROTOCOL_METHODS:
+        assert (list(inspect.signature(getattr(dyn, name)).parameters)
+                == list(inspect.signature(getattr(Dynamics, name)).parameters)[1:]), name
     assert not isinstance(object(), Dynamics)
 
 
 def test_the_simulators_are_the_one_episode_with_their_dynamics():
     task = TaskConfig()
-    plain, lagged = Pursuit2D(task, 2, seed=0), LaggedPursuit2D(task, 2, seed=0)
+    plain = Pursuit2D(task, 2, seed=0)
     assert isinstance(plain, PursuitEpisode) and type(plain.dynamics) is Kinematics2D
-    assert isinstance(lagged.dynamics, LaggedKinematics2D) and not isinstance(lagged, Pursuit2D)
-    assert PursuitEpisode.step is Pursuit2D.step is LaggedPursuit2D.step  # no copy of the rules
+    assert PursuitEpisode.step is Pursuit2D.step  # no copy of the rules
 
 
 def test_capture_reassignment_success_and_auto_reset_by_hand():

@@ -38,10 +38,10 @@ FLOAT_FIELDS = sorted(n for n, k in TRAIN_TABLE.kinds.items() if k.base is float
 # the removed options, off and on, as TOML values
 OFF_TOML = {"pursuit_prior": "false", "train_speeds": "[]", "n_step": "1",
             "critic_layer_norm": "false", "shared_actor": "false", "actor_others": '"batch"',
-            "reward_scale": "1.0"}
+            "reward_scale": "1.0", "velocity_lag": "0.0", "apf_lead": "0.0"}
 ON_TOML = {"pursuit_prior": "true", "train_speeds": "[0.8, 1.0]", "n_step": "3",
            "critic_layer_norm": "true", "shared_actor": "true", "actor_others": '"current"',
-           "reward_scale": "0.01"}
+           "reward_scale": "0.01", "velocity_lag": "0.2", "apf_lead": "0.1"}
 
 
 def _one_line(exc: pytest.ExceptionInfo) -> str:
@@ -197,6 +197,9 @@ def test_the_removed_options_toml_values_are_their_off_values() -> None:
     # the five learner options tried and not kept were last in 977c9c0
     assert {k for k, r in REMOVED_OPTIONS.items() if r.commit == "977c9c0"} == {
         "n_step", "critic_layer_norm", "shared_actor", "actor_others", "reward_scale"}
+    # the lagged 2D training model's options (the remedy_v1.0 sweep) were last in 50f0ca7
+    assert {k for k, r in REMOVED_OPTIONS.items() if r.commit == "50f0ca7"} == {
+        "velocity_lag", "apf_lead"}
 
 
 @pytest.mark.parametrize("value", ["off", "on"])
@@ -228,11 +231,12 @@ def test_an_old_run_config_with_the_removed_options_off_still_reads(tmp_path: Pa
     shipped = ROOT / "training" / "shipped" / "config.toml"
     text = shipped.read_text()
     assert "pursuit_prior = false" in text and "train_speeds = []" in text  # an older file
+    assert "\nvelocity_lag = 0.0\n" in text and "\napf_lead = 0.0\n" in text  # the lagged model's
     task, cfg = read_run_config(shipped)
     assert cfg == load_config(ROOT / "configs" / "train" / "3v3_dao_matd3_pn.toml")[1]
     assert task.observe_rates and cfg.pn_prior
-    with pytest.raises(TrainConfigError, match="unknown train key 'pursuit_prior'"):
-        load_config(shipped)  # only the run reader drops them
+    with pytest.raises(TrainConfigError, match="unknown train key 'apf_lead': .* commit 50f0ca7"):
+        load_config(shipped)  # only the run reader drops them (the first by name)
     old = tmp_path / "config.toml"
     old.write_text(_with_removed_options(text, OFF_TOML))  # every removed option, off
     assert set(REMOVED_OPTIONS) <= set(tomllib.loads(old.read_text())["train"])
@@ -247,15 +251,20 @@ def test_an_old_run_config_with_the_removed_options_off_still_reads(tmp_path: Pa
         assert line.startswith(f"train field {key}=") and "removed" in line
         assert f"commit {removed.commit} is the last to have it" in line
     assert drop_removed_options({"pursuit_prior": False, "train_speeds": [], "n_step": 1,
-                                 "reward_scale": 1.0, "episodes": 3}) == {"episodes": 3}
+                                 "reward_scale": 1.0, "velocity_lag": 0.0, "apf_lead": 0.0,
+                                 "episodes": 3}) == {"episodes": 3}
 
 
-def test_the_shipped_fast_run_with_reward_scale_off_still_reads() -> None:
-    """training/shipped/fast was written while reward_scale existed (at 1.0)."""
+def test_the_shipped_fast_run_with_the_removed_options_off_still_reads() -> None:
+    """training/shipped/fast was written while reward_scale (at 1.0) and the lagged model's
+    options (at 0.0) existed."""
     path = ROOT / "training" / "shipped" / "fast" / "config.toml"
-    assert "reward_scale = 1.0" in path.read_text()
+    text = path.read_text()
+    assert "reward_scale = 1.0" in text
+    assert "\nvelocity_lag = 0.0\n" in text and "\napf_lead = 0.0\n" in text
     task, cfg = read_run_config(path)
-    assert "reward_scale" not in cfg.to_dict() and task.n_pursuers >= 1
+    assert not {"reward_scale", "velocity_lag", "apf_lead"} & set(cfg.to_dict())
+    assert task.n_pursuers >= 1
 
 
 @pytest.mark.slow

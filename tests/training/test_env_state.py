@@ -16,7 +16,7 @@ from mamtp.training.environment import training_env
 from mamtp_mj.task import TaskConfig
 
 TASK = TaskConfig(max_steps=12)  # short episodes: auto-resets within the steps compared
-CONFIGS = {"paper": TrainConfig(), "lagged": TrainConfig(velocity_lag=0.2, apf_lead=0.1)}
+CONFIG = TrainConfig()  # the paper's 2D kinematics
 
 
 def _steps(env, rng: np.random.Generator, count: int) -> list:
@@ -38,17 +38,16 @@ def _assert_same(a: list, b: list) -> None:
 
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), before=st.integers(0, 30), after=st.integers(1, 20),
-       kind=st.sampled_from(sorted(CONFIGS)), num_envs=st.integers(1, 4))
-def test_saved_state_continues_bit_for_bit(seed: int, before: int, after: int, kind: str,
+       num_envs=st.integers(1, 4))
+def test_saved_state_continues_bit_for_bit(seed: int, before: int, after: int,
                                            num_envs: int) -> None:
-    cfg = CONFIGS[kind]
-    env = training_env(cfg, TASK, num_envs, seed)
+    env = training_env(CONFIG, TASK, num_envs, seed)
     env.reset()
     rng = np.random.default_rng(seed)
     _steps(env, rng, before)
     # through a checkpoint file's form: tensors and strings only (weights_only)
     saved = from_saved(to_saved(env.state_dict()))
-    fresh = training_env(cfg, TASK, num_envs, seed + 1)  # other streams until loaded
+    fresh = training_env(CONFIG, TASK, num_envs, seed + 1)  # other streams until loaded
     fresh.reset()
     fresh.load_state_dict(saved)
     np.testing.assert_array_equal(fresh.observe(), env.observe())
@@ -60,12 +59,11 @@ def test_saved_state_continues_bit_for_bit(seed: int, before: int, after: int, k
 
 def test_a_slice_loads_into_a_smaller_batch() -> None:
     """Rows 2..4 of a 6-env batch saved and loaded as a 2-env batch step as those rows do."""
-    cfg = CONFIGS["lagged"]
-    big = training_env(cfg, TASK, 6, 3)
+    big = training_env(CONFIG, TASK, 6, 3)
     big.reset()
     rng = np.random.default_rng(0)
     _steps(big, rng, 7)
-    small = training_env(cfg, TASK, 2, 99)
+    small = training_env(CONFIG, TASK, 2, 99)
     small.load_state_dict(from_saved(to_saved(big.state_dict(slice(2, 4)))))
     for _ in range(15):
         act = rng.uniform(-1, 1, (6, TASK.n_pursuers))
@@ -76,18 +74,18 @@ def test_a_slice_loads_into_a_smaller_batch() -> None:
 
 
 def test_saved_form_is_weights_only(tmp_path) -> None:
-    env = training_env(CONFIGS["lagged"], TASK, 3, 1)
+    env = training_env(CONFIG, TASK, 3, 1)
     env.reset()
     torch.save(to_saved(env.state_dict()), tmp_path / "s.pt")
     loaded = torch.load(tmp_path / "s.pt", weights_only=True)
-    env2 = training_env(CONFIGS["lagged"], TASK, 3, 2)
+    env2 = training_env(CONFIG, TASK, 3, 2)
     env2.load_state_dict(from_saved(loaded))
     np.testing.assert_array_equal(env2.observe(), env.observe())
 
 
 def test_a_wrong_shape_is_refused() -> None:
-    env = training_env(CONFIGS["paper"], TASK, 3, 1)
+    env = training_env(CONFIG, TASK, 3, 1)
     env.reset()
     state = env.state_dict()
     with pytest.raises(ValueError, match="has shape"):
-        training_env(CONFIGS["paper"], TASK, 2, 1).load_state_dict(state)
+        training_env(CONFIG, TASK, 2, 1).load_state_dict(state)

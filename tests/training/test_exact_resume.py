@@ -32,9 +32,9 @@ BASE = {"episodes": 24, "batch_size": 32, "replay_size": 300, "hidden": [16], "n
         "checkpoint_every": 8}  # checkpoints and evaluations at 8, 16, 24
 TRAIN = {
     "matd3": {**BASE, "algo": "matd3"},
-    # the lagged dynamics (state of their own), DAO's evaluated pick (pick_due), averaging
+    # DAO's evaluated pick (pick_due), averaging
     "dao": {**BASE, "algo": "dao-matd3", "dao_epsilon": 4, "dao_leader_pick": "evaluated",
-            "velocity_lag": 0.2, "average_last": 0.5},
+            "average_last": 0.5},
 }
 SEEDS = (3, 8)
 
