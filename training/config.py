@@ -84,7 +84,7 @@ class Removed(NamedTuple):
 
 
 TRIED_COMMIT = "977c9c0"  # the last commit with the five learner options tried and not kept
-LAGGED_COMMIT = "50f0ca7"  # the last commit with the lagged 2D training model (remedy_v1.0)
+LAGGED_COMMIT = "9704d35"  # the last commit with the lagged 2D training model (remedy_v1.0)
 
 # Options removed from TrainConfig after their trials (docs/training.md), each with its "off"
 # value and the last commit that had it (``git checkout COMMIT`` reruns a config that sets it).

@@ -6,8 +6,8 @@ at relative speed 1.0").
 
 Reads ``DIR/results.jsonl`` (the sweep ``remedy_v1.0``: every series on the same fresh seeds,
 each final policy evaluated on the same 2D and MuJoCo episodes; its config,
-``50f0ca7:configs/sweeps/remedy_v1.0.toml``, sets the lagged 2D model's options, removed since:
-it is reproducible from commit 50f0ca7, ``git checkout 50f0ca7``) and writes
+``9704d35:configs/sweeps/remedy_v1.0.toml``, sets the lagged 2D model's options, removed since:
+it is reproducible from commit 9704d35, ``git checkout 9704d35``) and writes
 ``DIR/remedy.json`` and ``DIR/remedy.md``: per series its 2D and 3D success and timeout rates
 (mean, sample std over the seeds, the seeds' 95 % t interval, the pooled episodes' 95 % Wilson
 interval) and the gap 3D - 2D in success (per seed, then the same statistics).

@@ -197,8 +197,8 @@ def test_the_removed_options_toml_values_are_their_off_values() -> None:
     # the five learner options tried and not kept were last in 977c9c0
     assert {k for k, r in REMOVED_OPTIONS.items() if r.commit == "977c9c0"} == {
         "n_step", "critic_layer_norm", "shared_actor", "actor_others", "reward_scale"}
-    # the lagged 2D training model's options (the remedy_v1.0 sweep) were last in 50f0ca7
-    assert {k for k, r in REMOVED_OPTIONS.items() if r.commit == "50f0ca7"} == {
+    # the lagged 2D training model's options (the remedy_v1.0 sweep) were last in 9704d35
+    assert {k for k, r in REMOVED_OPTIONS.items() if r.commit == "9704d35"} == {
         "velocity_lag", "apf_lead"}
 
 
@@ -235,7 +235,7 @@ def test_an_old_run_config_with_the_removed_options_off_still_reads(tmp_path: Pa
     task, cfg = read_run_config(shipped)
     assert cfg == load_config(ROOT / "configs" / "train" / "3v3_dao_matd3_pn.toml")[1]
     assert task.observe_rates and cfg.pn_prior
-    with pytest.raises(TrainConfigError, match="unknown train key 'apf_lead': .* commit 50f0ca7"):
+    with pytest.raises(TrainConfigError, match="unknown train key 'apf_lead': .* commit 9704d35"):
         load_config(shipped)  # only the run reader drops them (the first by name)
     old = tmp_path / "config.toml"
     old.write_text(_with_removed_options(text, OFF_TOML))  # every removed option, off
