@@ -8,7 +8,8 @@ the pooled episodes' 95 % Wilson interval; 2D solid, MuJoCo dashed).
 <metric>: {mean, std, ci95, n_seeds[, wilson95]}}`` with lists aligned with ``x`` (None where
 nothing was measured; :mod:`mamtp.experiments.stats`), ``dao_engaged_fraction`` (per DAO cell,
 :mod:`mamtp.experiments.dao`), ``verdicts`` (:mod:`mamtp.experiments.verdicts`) and, for a
-re-evaluation, ``reevaluation``, ``gap_3d_2d`` and (a curve figure) ``final``. Learned points
+re-evaluation, ``reevaluation``, ``gap_3d_2d``, ``transfer_targets`` (:mod:`mamtp.experiments.targets`)
+and (a curve figure) ``final``. Learned points
 are the final policies (``policy.pt``); the curves of Fig. 10 and 11 are the training's own evaluations in 2D
 (``metrics.csv``) and its snapshots in MuJoCo. The scripted baselines are evaluated once per
 cell: their std is 0.
@@ -27,6 +28,14 @@ from typing import Any
 from mamtp.experiments.dao import cell_fractions
 from mamtp.experiments.spec import Figure
 from mamtp.experiments.stats import RATES, list_stats, point_stats
+from mamtp.experiments.targets import (
+    CLOSE_SPEEDS,
+    COLLISION_MARGIN,
+    STEPS_TOLERANCE,
+    SUCCESS_TOLERANCE,
+    TRANSFERRED_SUCCESS,
+    transfer_targets,
+)
 from mamtp.experiments.verdicts import at, compare, is_rate
 from mamtp.sweep.records import latest, read_rows
 from mamtp_mj.files import save_figure, write_text_atomic
@@ -229,7 +238,16 @@ def figure_data(figure: Figure, res: Results, meta: dict[str, Any]) -> dict[str,
         if figure.curves:  # what the re-evaluation evaluated, with its episodes and intervals
             finals = data["final"] = _final_series(figure, res)
         data["gap_3d_2d"] = gaps(finals, len(xs))
+        data["transfer_targets"] = transfer_targets(finals, _speeds(figure, res, xs))
     return data
+
+
+def _speeds(figure: Figure, res: Results, xs: list[Any]) -> list[float]:
+    """The relative speed of each point (a curve figure: of its one point, the finals)."""
+    if figure.curves:
+        return [float(next(iter(res.cells.values()))["task"]["relative_speed"])]
+    return [float(next(c["task"]["relative_speed"] for cid, c in res.cells.items()
+                       if res.x_of(cid, figure.x_field) == x)) for x in xs]
 
 
 def _final_series(figure: Figure, res: Results) -> list[dict[str, Any]]:
@@ -388,7 +406,24 @@ def _final_table(data: dict[str, Any]) -> list[str]:
                     ["series", "sim", *METRICS, "episodes"], rows)
 
 
-TABLES = (_dao_table, _verdict_table, _final_table, _gap_table)  # optional sections of figN.md
+def _targets_table(data: dict[str, Any]) -> list[str]:
+    targets = data.get("transfer_targets") or []
+    if not targets:
+        return []
+    n = len(targets[0]["collision"])
+    xs = data["x"]["values"] if n == len(data["x"]["values"]) else ["final"]
+    rows = [(t["name"], check, *("-" if v is None else v for v in t[check]))
+            for t in targets for check in ("collision", "success", "steps")]
+    return _section("transfer_targets", "The sim-to-sim targets on the means over the seeds "
+                    "(docs/experiments.md, Transfer targets): MuJoCo collisions at most 2D's + "
+                    f"{COLLISION_MARGIN}; at relative speeds {' and '.join(map(str, CLOSE_SPEEDS))}"
+                    f", where 2D success is at least {TRANSFERRED_SUCCESS}, MuJoCo success "
+                    f"within {SUCCESS_TOLERANCE} of 2D and steps within "
+                    f"{STEPS_TOLERANCE:.0%}; `-`: not applicable.",
+                    ["series", "target", *xs], rows)
+
+
+TABLES = (_dao_table, _verdict_table, _final_table, _gap_table, _targets_table)  # of figN.md
 
 
 # ---- the plot ----

@@ -21,6 +21,7 @@ from mamtp.experiments.reevaluate import (
     target,
 )
 from mamtp.experiments.spec import FIGURES, PROFILES, figure_sweep
+from mamtp.experiments.targets import transfer_targets
 from mamtp.sweep.records import latest, read_rows
 
 CELL = "policy3-dao,relative_speed=0.8"
@@ -105,7 +106,12 @@ def test_the_reevaluated_figure_records_its_settings_and_the_gap(sweep_folder, c
                and g["metric"] == "success_rate")["gap"][0]
     two, three = (by["policy3-dao", s]["success_rate"]["mean"][0] for s in ("2d", "3d"))
     assert gap == pytest.approx(three - two, abs=1e-6)
-    assert "## gap_3d_2d" in (out / "reevaluations" / "3d-2-rtk-cbf" / "fig12.md").read_text()
+    md = (out / "reevaluations" / "3d-2-rtk-cbf" / "fig12.md").read_text()
+    assert "## gap_3d_2d" in md and "## transfer_targets" in md
+    # the targets, per series and point, as transfer_targets computes them on its own series
+    speeds = data["x"]["values"]  # Fig. 12's x is the relative speed
+    assert data["transfer_targets"] == transfer_targets(data["series"], speeds)
+    assert {t["name"] for t in data["transfer_targets"]} >= {"policy3-dao", "pursuit"}
 
 
 def test_episodes_without_reevaluate_and_a_missing_folder_are_one_line(tmp_path, capsys):
