@@ -38,6 +38,7 @@ from mamtp.experiments.targets import (
 )
 from mamtp.experiments.verdicts import at, compare, is_rate
 from mamtp.sweep.records import latest, read_rows
+from mamtp_mj.evaluation.intervals import error_bars
 from mamtp_mj.files import save_figure, write_text_atomic
 
 METRICS = ("success_rate", "mean_steps_success", "collision_rate", "timeout_rate")
@@ -245,7 +246,11 @@ def figure_data(figure: Figure, res: Results, meta: dict[str, Any]) -> dict[str,
 def _speeds(figure: Figure, res: Results, xs: list[Any]) -> list[float]:
     """The relative speed of each point (a curve figure: of its one point, the finals)."""
     if figure.curves:
-        return [float(next(iter(res.cells.values()))["task"]["relative_speed"])]
+        speeds = {float(c["task"]["relative_speed"]) for c in res.cells.values()}
+        if len(speeds) != 1:
+            raise ValueError(f"{figure.name}: a curve figure's cells fly at one relative speed, "
+                             f"not {sorted(speeds)}")
+        return [speeds.pop()]
     return [float(next(c["task"]["relative_speed"] for cid, c in res.cells.items()
                        if res.x_of(cid, figure.x_field) == x)) for x in xs]
 
@@ -451,18 +456,16 @@ def _plot(ax: Any, figure: Figure, xs: list[Any], entry: dict[str, Any], metric:
             ax.plot(xs, _nan(column), style, color=color, marker=marker, markersize=3, lw=1)
         return
     y = _nan(stats["mean"])
-    lo, hi = _bounds(stats["ci95"], y)
     if figure.curves:
+        lo, hi = _bounds(stats["ci95"], y)
         ax.plot(xs, y, style, color=color, lw=1.3)
         ax.fill_between(xs, lo, hi, color=color, alpha=0.12, lw=0)
         return
     if stats.get("wilson95"):
         wlo, whi = _bounds(stats["wilson95"], y)
         ax.vlines(xs, wlo, whi, color=color, alpha=0.25, lw=5)
-    err = [[max(0.0, a - b) for a, b in zip(y, lo, strict=True)],
-           [max(0.0, b - a) for a, b in zip(y, hi, strict=True)]]
-    ax.errorbar(xs, y, yerr=err, fmt=style, color=color, marker="o", markersize=4, capsize=3,
-                lw=1.3)
+    ax.errorbar(xs, y, yerr=error_bars(y, stats["ci95"]), fmt=style, color=color, marker="o",
+                markersize=4, capsize=3, lw=1.3)
 
 
 def draw_figure(figure: Figure, data: dict[str, Any], path: str | Path) -> Path:

@@ -63,8 +63,3 @@ def transfer_targets(series: Sequence[dict[str, Any]], speeds: Sequence[float]
                     "success": [s for s, _ in kept], "steps": [t for _, t in kept]})
     return out
 
-
-def missed(targets: Sequence[dict[str, Any]]) -> list[tuple[str, str, int]]:
-    """Every (series, check, point index) that missed its target."""
-    return [(t["name"], check, k) for t in targets for check in ("collision", "success", "steps")
-            for k, v in enumerate(t[check]) if v == MISSED]

@@ -104,10 +104,11 @@ def evaluate_2d(
     progress: bool = False,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` for ``episodes`` 2D episodes; the JSON summary of ``summarize``."""
-    return summarize(run_episodes_2d_bar(task, policy, episodes, seed, progress, num_envs))
+    return summarize(run_episodes_2d_bar(task, policy, episodes, seed, progress=progress,
+                                         num_envs=num_envs))
 
 
-def run_episodes_2d_bar(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
+def run_episodes_2d_bar(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0, *,
                         progress: bool = False, num_envs: int = 64) -> list[dict[str, Any]]:
     """:func:`run_episodes_2d`, with a progress bar over the episodes if ``progress``."""
     if not progress:

@@ -172,6 +172,12 @@ def evaluate_3d(task: TaskConfig, policy: Policy, episodes: int, seed: int = 0,
     :func:`evaluate_3d_records`'s episodes."""
     records = evaluate_3d_records(task, policy, episodes, seed, sensors, sim, progress, workers,
                                   batch, threads)
+    return summary_3d(records, sim)
+
+
+def summary_3d(records: Sequence[dict[str, Any]], sim: SimConfig | None) -> dict[str, Any]:
+    """:func:`summarize_3d` of ``records`` naming the safety filter they flew with (``sim``'s;
+    None: the default)."""
     return {**summarize_3d(records), "safety": (sim or SimConfig()).safety}
 
 

@@ -9,6 +9,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 from scipy import stats as sps
 
 LEVEL = 0.95
@@ -57,4 +58,21 @@ def episode_intervals(records: Sequence[dict[str, Any]]) -> dict[str, list[float
         out[rate] = None if ci is None else list(ci)
     steps = t_interval([float(r["steps"]) for r in records if r["outcome"] == "success"])
     out["mean_steps_success"] = None if steps is None else list(steps)
+    return out
+
+
+def error_bars(values: Sequence[float | None], intervals: Sequence[Sequence[float] | None]
+               ) -> np.ndarray:
+    """Matplotlib's ``yerr``: the [2, k] distances below and above each value to its interval
+    (0 where there is none, or the value is None or NaN). A value outside its own interval by
+    more than rounding (1e-6 relative) is refused in one line."""
+    out = np.zeros((2, len(values)))
+    for k, (v, ci) in enumerate(zip(values, intervals, strict=True)):
+        if ci is None or v is None or not math.isfinite(v):
+            continue
+        lo, hi = float(ci[0]), float(ci[1])
+        tol = 1e-6 * max(1.0, abs(v))
+        if not lo - tol <= v <= hi + tol:
+            raise ValueError(f"value {v} lies outside its interval [{lo}, {hi}]")
+        out[:, k] = max(v - lo, 0.0), max(hi - v, 0.0)
     return out

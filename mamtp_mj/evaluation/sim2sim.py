@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from mamtp_mj.evaluation.episodes import nan_to_none, run_episodes_2d_bar, summarize
-from mamtp_mj.evaluation.intervals import episode_intervals
+from mamtp_mj.evaluation.intervals import episode_intervals, error_bars
 from mamtp_mj.files import save_figure, write_text_atomic
 from mamtp_mj.task import TaskConfig
 
@@ -24,14 +24,14 @@ def compare(task: TaskConfig, policy: Callable, episodes: int, seed: int = 0,
     {"2d": ..., "3d": ...}}``, the last each figure's 95 % interval over the episodes
     (:func:`mamtp_mj.evaluation.intervals.episode_intervals`); MuJoCo with the safety filter
     ``safety`` (default :data:`mamtp_mj.sim3d.safety.DEFAULT`)."""
-    from mamtp_mj.evaluation.eval3d import evaluate_3d_records, summarize_3d
+    from mamtp_mj.evaluation.eval3d import evaluate_3d_records, summary_3d
     from mamtp_mj.sim3d.quadrotors import SimConfig
 
-    records_2d = run_episodes_2d_bar(task, policy, episodes, seed, progress)
+    records_2d = run_episodes_2d_bar(task, policy, episodes, seed, progress=progress)
     sim = SimConfig() if safety is None else SimConfig(safety=safety)
     records_3d = evaluate_3d_records(task, policy, episodes, seed=seed, sensors=sensors,
                                      progress=progress, sim=sim)
-    two, three = summarize(records_2d), {**summarize_3d(records_3d), "safety": sim.safety}
+    two, three = summarize(records_2d), summary_3d(records_3d, sim)
     diff = {}
     for key in COMPARED:
         a, b = two.get(key), three.get(key)
@@ -47,14 +47,15 @@ def compare(task: TaskConfig, policy: Callable, episodes: int, seed: int = 0,
 def table(result: dict[str, Any]) -> str:
     """The side-by-side text table, with each figure's 95 % interval over the episodes where
     the result has them."""
-    ci = result.get("ci95", {})
-    lines = [f"{'':<20}{'2D':>10}{'3D':>10}{'3D - 2D':>10}{'2D 95 %':>20}{'3D 95 %':>20}"]
+    ci = result.get("ci95")
+    header = f"{'':<20}{'2D':>10}{'3D':>10}{'3D - 2D':>10}"
+    lines = [header + (f"{'2D 95 %':>20}{'3D 95 %':>20}" if ci else "")]
     for key in COMPARED:
         cells = [result["2d"].get(key), result["3d"].get(key), result["diff"].get(key)]
         text = "".join(f"{'-':>10}" if v is None else f"{v:>10.3f}" for v in cells)
-        for sim in ("2d", "3d"):
-            interval = ci.get(sim, {}).get(key)
-            text += f"{'':>20}" if interval is None else f"{_interval(interval):>20}"
+        for sim in ("2d", "3d") if ci else ():
+            interval = ci[sim].get(key)
+            text += f"{'-':>20}" if interval is None else f"{_interval(interval):>20}"
         lines.append(f"{key:<20}{text}")
     return "\n".join(lines)
 
@@ -83,10 +84,10 @@ def bar_chart(result: dict[str, Any], path: str | Path) -> Path:
         values = [result[sim].get(r) or 0.0 for r in rates]
         ci = result.get("ci95", {}).get(sim, {})
         ax1.bar(x + (k - 0.5) * 0.38, values, 0.38, label=sim.upper(), color=colour,
-                yerr=_error_bars(values, [ci.get(r) for r in rates]), capsize=3)
+                yerr=error_bars(values, [ci.get(r) for r in rates]), capsize=3)
         steps = result[sim].get("mean_steps_success") or 0.0
         ax2.bar(k, steps, 0.6, color=colour, capsize=3,
-                yerr=_error_bars([steps], [ci.get("mean_steps_success")]))
+                yerr=error_bars([steps], [ci.get("mean_steps_success")]))
     ax1.set_xticks(x, [r.replace("_rate", "") for r in rates])
     ax1.set_ylim(0, 1.05)
     ax1.set_ylabel("rate")
@@ -100,11 +101,3 @@ def bar_chart(result: dict[str, Any], path: str | Path) -> Path:
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
 
-
-def _error_bars(values: list[float], intervals: list[list[float] | None]) -> np.ndarray:
-    """Matplotlib's [2, k] below/above distances of each value to its interval (0 without)."""
-    out = np.zeros((2, len(values)))
-    for k, (v, ci) in enumerate(zip(values, intervals, strict=True)):
-        if ci is not None:
-            out[:, k] = max(v - ci[0], 0.0), max(ci[1] - v, 0.0)
-    return out

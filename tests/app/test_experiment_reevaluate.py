@@ -112,6 +112,12 @@ def test_the_reevaluated_figure_records_its_settings_and_the_gap(sweep_folder, c
     speeds = data["x"]["values"]  # Fig. 12's x is the relative speed
     assert data["transfer_targets"] == transfer_targets(data["series"], speeds)
     assert {t["name"] for t in data["transfer_targets"]} >= {"policy3-dao", "pursuit"}
+    for t in data["transfer_targets"]:  # success and steps only at 0.8 and 0.9
+        assert all(t[check][k] is None for check in ("success", "steps")
+                   for k, v in enumerate(speeds) if v not in (0.8, 0.9))
+        assert set(t["collision"]) <= {"met", "missed", None}
+    dao = next(t for t in data["transfer_targets"] if t["name"] == "policy3-dao")
+    assert None not in dao["collision"]  # both sims evaluated at every point
 
 
 def test_episodes_without_reevaluate_and_a_missing_folder_are_one_line(tmp_path, capsys):

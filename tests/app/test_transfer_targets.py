@@ -3,7 +3,7 @@ series: every threshold at and just beyond its boundary."""
 
 from __future__ import annotations
 
-from mamtp.experiments.targets import MET, MISSED, missed, transfer_targets
+from mamtp.experiments.targets import MET, MISSED, transfer_targets
 
 
 def _entry(name: str, sim: str, success: list, steps: list, collision: list) -> dict:
@@ -16,10 +16,10 @@ SPEEDS = [0.8, 0.9, 1.0, 0.8]
 
 def test_each_target_at_its_boundary_and_beyond():
     """Point 0: everything exactly at its tolerance (met); point 1 just beyond each (missed);
-    point 2 at 1.0, where only the collision target applies; point 3: 2D success 0.85, below
-    0.9, so success and steps do not apply."""
+    point 2 at 1.0, 2D success 0.95 and MuJoCo far off, where only the collision target
+    applies; point 3: 2D success 0.85, below 0.9, so success and steps do not apply."""
     series = [
-        _entry("a", "2d", [0.95, 0.95, 0.5, 0.85], [100.0, 100.0, 300.0, 90.0],
+        _entry("a", "2d", [0.95, 0.95, 0.95, 0.85], [100.0, 100.0, 100.0, 90.0],
                [0.0, 0.10, 0.0, 0.0]),
         _entry("a", "3d", [0.90, 0.899, 0.1, 0.5], [110.0, 89.9, 400.0, 200.0],
                [0.02, 0.1201, 0.5, 0.0]),
@@ -30,8 +30,6 @@ def test_each_target_at_its_boundary_and_beyond():
     assert t["collision"] == [MET, MISSED, MISSED, MET]
     assert t["success"] == [MET, MISSED, None, None]
     assert t["steps"] == [MET, MISSED, None, None]
-    assert missed([t]) == [("a", "collision", 1), ("a", "collision", 2), ("a", "success", 1),
-                           ("a", "steps", 1)]
 
 
 def test_mujoco_better_than_2d_is_still_within_the_tolerance_and_missing_data_is_none():

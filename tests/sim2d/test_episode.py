@@ -196,3 +196,47 @@ def test_reset_envs_restarts_one_2d_environment_as_a_fresh_single_run():
         np.testing.assert_array_equal(out[1][1], one[1][0])
     with pytest.raises(ValueError, match="got 2 seeds for 1 environments"):
         env.reset_envs([0], [1, 2])
+
+
+class CountingDynamics(Kinematics2D):
+    """The 2D kinematics with a state of their own: how many steps each environment moved."""
+
+    def __init__(self, task: TaskConfig, num_envs: int = 1) -> None:
+        super().__init__(task, num_envs)
+        self.moves = np.zeros(num_envs, dtype=np.int64)
+
+    def state_dict(self, rows: slice | None = None) -> dict:
+        return {"moves": self.moves[slice(None) if rows is None else rows].copy()}
+
+    def load_state_dict(self, state: dict, rows: slice | None = None) -> None:
+        self.moves[slice(None) if rows is None else rows] = state["moves"]
+
+    def advance(self, frame: Frame, act: np.ndarray, target0: np.ndarray) -> Motion:
+        self.moves += frame.active
+        return super().advance(frame, act, target0)
+
+
+def test_a_slice_of_the_episode_carries_its_dynamics_rows_and_a_stateless_one_is_refused():
+    """Rows 1..3 of a 4-env episode, saved with their dynamics' own state and loaded into a
+    2-env episode, step on as those rows do, counts included; dynamics without a state_dict
+    cannot be saved (one line)."""
+    task = TaskConfig(max_steps=9)
+    big = PursuitEpisode(task, CountingDynamics(task, 4), seed=5)
+    big.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        big.step(rng.uniform(-1, 1, (4, task.n_pursuers)))
+    big.dynamics.moves[:] = [3, 7, 11, 13]  # a state of its own, distinct per row
+    small = PursuitEpisode(task, CountingDynamics(task, 2), seed=8)
+    small.load_state_dict(big.state_dict(slice(1, 3)), slice(None))
+    assert small.dynamics.moves.tolist() == [7, 11]
+    for _ in range(12):  # through an auto-reset
+        act = rng.uniform(-1, 1, (4, task.n_pursuers))
+        ob, rb, *_ = big.step(act)
+        os_, rs, *_ = small.step(act[1:3])
+        np.testing.assert_array_equal(os_, ob[1:3])
+        np.testing.assert_array_equal(rs, rb[1:3])
+    assert small.dynamics.moves.tolist() == big.dynamics.moves[1:3].tolist()
+    stateless = PursuitEpisode(task, ScriptedDynamics(1, []), seed=0)
+    with pytest.raises(TypeError, match="ScriptedDynamics keeps no state_dict"):
+        stateless.state_dict()
