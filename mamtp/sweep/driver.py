@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Callable
@@ -170,7 +171,16 @@ def _run_units(sweep: Sweep, out: Path, rows: dict[Key, dict[str, Any]], todo: l
 
 
 def _task(reporting: Reporting, units: list[Unit]) -> list[dict[str, Any]]:
-    """One Ray task: the sweep's task function on ``units``, reporting to the monitor."""
+    """One Ray task: the sweep's task function on ``units``, reporting to the monitor.
+
+    ``ray.cancel(force=False)`` stops a running task by simulating a SIGINT in its main thread,
+    which does nothing while SIGINT is ignored, as it is in every process started from a
+    background job of a non-interactive shell (``nohup mamtp ... &`` in a script, cron) and in
+    the Ray workers it starts; the training would then never see the stop. So the task
+    listens to SIGINT again (Python's default handler, which the training replaces by its own
+    stop request while it trains)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     return reporting(units)
 
 

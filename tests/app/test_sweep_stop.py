@@ -187,3 +187,28 @@ def test_a_local_sweep_ignores_a_stray_cluster_file(tmp_path):
         assert (ray_tmp / "ray" / "ray_current_cluster").read_text() == "127.0.0.1:1"
     finally:
         shutil.rmtree(ray_tmp, ignore_errors=True)
+
+
+def test_a_ray_task_hears_ray_cancel_even_when_started_with_sigint_ignored():
+    """``ray.cancel(force=False)`` simulates a SIGINT in the task's main thread
+    (``_thread.interrupt_main``); a driver started from a background job of a script ignores
+    SIGINT, and so would its tasks. The task listens again: the simulated signal raises
+    ``KeyboardInterrupt`` in the unit (where the training turns it into a checkpointed stop)."""
+    import _thread
+
+    from mamtp.sweep.driver import _task
+
+    def unit_that_gets_cancelled(units):
+        _thread.interrupt_main()  # what ray.cancel does to a running task
+        for _ in range(1000):
+            time.sleep(0.001)
+        return ["never cancelled"]
+
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        _thread.interrupt_main()  # ignored: nothing happens
+        time.sleep(0.01)
+        with pytest.raises(KeyboardInterrupt):
+            _task(unit_that_gets_cancelled, [])
+    finally:
+        signal.signal(signal.SIGINT, old)
