@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from mamtp.experiments.stats import sample_std as seed_std
-from mamtp.experiments.stats import wilson
 from mamtp_mj.evaluation.episodes import evaluate_2d, nan_to_none
+from mamtp_mj.evaluation.intervals import sample_std as seed_std
+from mamtp_mj.evaluation.intervals import wilson
 from mamtp_mj.files import check_output_dir, write_text_atomic
 from mamtp_mj.task import TaskConfig
 

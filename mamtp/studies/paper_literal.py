@@ -22,8 +22,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from mamtp.experiments.stats import wilson
 from mamtp_mj.evaluation.episodes import evaluate_2d, nan_to_none
+from mamtp_mj.evaluation.intervals import wilson
 from mamtp_mj.evaluation.scripted import pure_pursuit_policy
 from mamtp_mj.files import check_output_dir, write_text_atomic
 from mamtp_mj.task import TaskConfig, load_task
