@@ -133,14 +133,14 @@ def test_the_engaged_fraction_is_what_a_real_training_counts(tmp_path, monkeypat
 
 
 def test_the_schedule_replays_the_updates_of_committed_quick_runs():
-    """fig9 policy3 at 1.2, seed 0 (400 episodes of 500 steps, 64 envs): 3500 steps, updates
+    """fig12 policy3-dao at 1.2, seed 0 (400 episodes of 500 steps, 64 envs): 3500 steps, updates
     from step 157 (10,048 >= the 10,000-step warm-up), 8 a step: (3500 - 156) * 8 = 26,752;
     the buffer (10^5) full at step 1563, 128 episodes ended by step 1000 (64,000 steps), so
     the leader acts from step 1563: (3500 - 1562) * 8 / 26,752."""
     from pathlib import Path
 
-    run = (Path(__file__).resolve().parents[2] / "results" / "experiments" / "sweeps" / "fig9"
-           / "runs" / "policy3,relative_speed=1.2" / "seed0")
+    run = (Path(__file__).resolve().parents[2] / "results" / "experiments" / "sweeps" / "fig12"
+           / "runs" / "policy3-dao,relative_speed=1.2" / "seed0")
     if not (run / "metrics.csv").is_file():
         pytest.skip("the committed quick results are not in this checkout")
     assert engaged_fraction(run) == pytest.approx((3500 - 1562) * 8 / 26752, abs=1e-15)
@@ -150,7 +150,7 @@ def test_the_schedule_replays_the_updates_of_committed_quick_runs():
     # steps, after the buffer filled; at step 1563 each of the 64 environments had ended at
     # least 1563 // 500 = 3 episodes (192 >= 100): the leader acts from step 1563 again
     # (175,808 steps = step 2747, 20,728 updates)
-    mamtp = run.parents[3] / "fig12" / "runs" / "mamtp,relative_speed=1.1" / "seed0"
+    mamtp = run.parents[1] / "mamtp,relative_speed=1.1" / "seed0"
     assert engaged_fraction(mamtp) == pytest.approx((20728 - 1406 * 8) / 20728, abs=1e-15)
 
 
