@@ -55,3 +55,11 @@ def quad_params(quad_model):
     from mamtp.controllers.quad_model import QuadParams
 
     return QuadParams.from_mjmodel(quad_model)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """``-n auto`` (``pyproject.toml``): one process more than the cores, at most 5. Most of
+    the suite's time is Ray sweeps whose drivers wait on their workers, so a process more than
+    the cores keeps them busy."""
+    return min(len(os.sched_getaffinity(0)) + 1, 5)

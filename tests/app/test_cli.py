@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 import pytest
 
@@ -68,10 +69,30 @@ def test_bad_input_is_one_line_and_exit_code_2(capsys, args, needle):
                  marks=pytest.mark.mujoco),
 ])
 def test_bench_quick_prints_json_with_its_headline_keys(capsys, name, keys):
+    import torch
+
+    threads = torch.get_num_threads()
     assert main(["bench", name, "--quick", "--json"]) == 0
+    assert torch.get_num_threads() == threads  # a bench's own thread settings stay its own
     out = json.loads(capsys.readouterr().out)
     for key in keys:
         assert isinstance(out[key], (int, float)) and out[key] > 0
+    if name == "mujoco":
+        _check_mujoco_figures(out)
+
+
+def _check_mujoco_figures(out: dict) -> None:
+    """What ``mamtp bench mujoco`` reports: finite rates, the simulated rates, and each team's
+    best batch's fraction where it says."""
+    for key in ("mujoco_rtf_9v9_no_sensors", "physics_steps_per_s_3v3", "physics_timestep"):
+        assert math.isfinite(out[key]) and out[key] > 0, key
+    assert out["physics_timestep"] == 0.002 and out["imu_rate_hz"] == 500.0
+    assert out["physics_steps_per_s_3v3"] * 0.002 == pytest.approx(out["mujoco_rtf_3v3"])
+    for team in ("3v3", "9v9"):
+        best = out[f"eval3d_best_batch_{team}"]
+        assert out[f"eval3d_physics_fraction_{team}"] == out[f"eval3d_physics_fraction_{team}_b{best}"]
+        assert out[f"eval3d_physics_fraction_{team}_threads2"] > 0
+        assert out[f"eval3d_episodes_per_s_{team}"] > 0
 
 
 @pytest.mark.mujoco

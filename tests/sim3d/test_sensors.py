@@ -556,28 +556,8 @@ def test_a_broken_environment_leaves_the_others_fusing():
 # benchmark (no timing assertions: the figures are reported, not tested)
 # ---------------------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_bench_mujoco_reports_finite_figures():
-    import torch
-
-    threads = torch.get_num_threads()
-    out = bench_mujoco(seconds=0.02, repeats=1)
-    assert torch.get_num_threads() == threads  # the policy's one thread is the bench's own
-    for key in (
-        "mujoco_rtf_3v3",
-        "mujoco_rtf_3v3_no_sensors",
-        "mujoco_rtf_9v9",
-        "mujoco_rtf_9v9_no_sensors",
-        "physics_steps_per_s_3v3",
-        "physics_timestep",
-    ):
-        assert math.isfinite(out[key]) and out[key] > 0, key  # fmt: skip
-    assert out["physics_timestep"] == 0.002 and out["imu_rate_hz"] == 500.0
-    assert out["physics_steps_per_s_3v3"] * 0.002 == pytest.approx(out["mujoco_rtf_3v3"])
-    for team in ("3v3", "9v9"):
-        best = out[f"eval3d_best_batch_{team}"]
-        assert out[f"eval3d_physics_fraction_{team}"] == out[f"eval3d_physics_fraction_{team}_b{best}"]
-        assert out[f"eval3d_physics_fraction_{team}_threads2"] > 0
-        assert out[f"eval3d_episodes_per_s_{team}"] > 0
+def test_bench_mujoco_refuses_bad_arguments_in_one_line():
+    """(Its figures: ``tests/app/test_cli.py``, ``mamtp bench mujoco --quick``.)"""
     with pytest.raises(ValueError, match="seconds"):
         bench_mujoco(seconds=0)
     with pytest.raises(ValueError, match="allowed"):
