@@ -62,4 +62,4 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     """``-n auto`` (``pyproject.toml``): one process more than the cores, at most 5. Most of
     the suite's time is Ray sweeps whose drivers wait on their workers, so a process more than
     the cores keeps them busy."""
-    return min(len(os.sched_getaffinity(0)) + 1, 5)
+    return min((os.cpu_count() or 1) + 1, 5)  # the cores as the product counts them

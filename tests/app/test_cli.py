@@ -84,7 +84,8 @@ def test_bench_quick_prints_json_with_its_headline_keys(capsys, name, keys):
 def _check_mujoco_figures(out: dict) -> None:
     """What ``mamtp bench mujoco`` reports: finite rates, the simulated rates, and each team's
     best batch's fraction where it says."""
-    for key in ("mujoco_rtf_9v9_no_sensors", "physics_steps_per_s_3v3", "physics_timestep"):
+    for key in ("mujoco_rtf_3v3", "mujoco_rtf_3v3_no_sensors", "mujoco_rtf_9v9",
+                "mujoco_rtf_9v9_no_sensors", "physics_steps_per_s_3v3", "physics_timestep"):
         assert math.isfinite(out[key]) and out[key] > 0, key
     assert out["physics_timestep"] == 0.002 and out["imu_rate_hz"] == 500.0
     assert out["physics_steps_per_s_3v3"] * 0.002 == pytest.approx(out["mujoco_rtf_3v3"])

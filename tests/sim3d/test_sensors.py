@@ -555,7 +555,6 @@ def test_a_broken_environment_leaves_the_others_fusing():
 # ---------------------------------------------------------------------------------------------
 # benchmark (no timing assertions: the figures are reported, not tested)
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.slow
 def test_bench_mujoco_refuses_bad_arguments_in_one_line():
     """(Its figures: ``tests/app/test_cli.py``, ``mamtp bench mujoco --quick``.)"""
     with pytest.raises(ValueError, match="seconds"):
