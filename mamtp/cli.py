@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from mamtp.cli_args import CliError, Parser, positive_int, seed_int
+from mamtp.cli_args import CliError, Parser, add_ray_arguments, positive_int, seed_int
 from mamtp.cli_train import config_with_train, split_overrides
 from mamtp.refusal import no_new_folders_on_refusal
 from mamtp_mj.evaluation.scripted import SCRIPTED as SCRIPTED_POLICIES
@@ -411,11 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                       "[grid], [[cells]])")
     sw.add_argument("--out", metavar="DIR", default=None,
                     help="sweep folder (none: runs/sweeps/<sweep name>); a rerun resumes it")
-    sw.add_argument("--workers", type=positive_int, default=None,
-                    help="local Ray worker CPUs (none: the machine's cores)")
-    sw.add_argument("--address", metavar="ADDR", default=None,
-                    help="a running Ray cluster (or RAY_ADDRESS); none: a local Ray for this sweep, "
-                         "without its dashboard")
+    add_ray_arguments(sw, "a local Ray for this sweep, without its dashboard")
     sw.add_argument("--seeds", metavar="0,1,2", default=None, help="training seeds (none: the file's)")
     sw.add_argument("--set", dest="overrides", metavar="FIELD=VALUE", action="append", default=[],
                     help="override a sweep.KEY, task.FIELD or train.FIELD (repeatable)")

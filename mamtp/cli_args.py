@@ -51,3 +51,12 @@ def int_at_least(minimum: int) -> Callable[[str], int]:
 
 positive_int = int_at_least(1)
 seed_int = int_at_least(0)
+
+
+def add_ray_arguments(parser: argparse.ArgumentParser, local: str) -> None:
+    """``--workers`` and ``--address``, the Ray flags of ``sweep`` and ``experiment``; ``local``
+    says what runs without an address (the help's last words)."""
+    parser.add_argument("--workers", type=positive_int, default=None,
+                        help="local Ray worker CPUs (none: the machine's cores)")
+    parser.add_argument("--address", metavar="ADDR", default=None,
+                        help=f"a running Ray cluster (or RAY_ADDRESS); none: {local}")

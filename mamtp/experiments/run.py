@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mamtp.cli_args import positive_int
+from mamtp.cli_args import add_ray_arguments, positive_int
 from mamtp.experiments.spec import FIGURES, PROFILES, Figure, Geometry, Profile, geometry
 from mamtp.sweep.cost import baseline_cost_s, duration, estimate_text, unit_cost_s  # noqa: F401
 from mamtp.sweep.spec import Sweep, parse_seeds
@@ -48,11 +48,7 @@ def add_parser(sub: Any) -> None:
                         "cores; paper: the paper's training budget (for a Ray cluster)")
     p.add_argument("--seeds", metavar="0,1,2", default=None,
                    help="training seeds (none: the profile's; smoke 0, else 0,1,2)")
-    p.add_argument("--workers", type=positive_int, default=None,
-                   help="local Ray worker CPUs (none: the machine's cores)")
-    p.add_argument("--address", metavar="ADDR", default=None,
-                   help="a running Ray cluster (or RAY_ADDRESS); none: a local Ray, without its "
-                        "dashboard")
+    add_ray_arguments(p, "a local Ray, without its dashboard")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder (none: runs/experiments/<profile>); a rerun resumes it")
     p.add_argument("--plot-only", action="store_true",
