@@ -223,8 +223,10 @@ def bench_eval3d(policy_steps: int = 150, batches: tuple[int, ...] = (1, 4, 16, 
     fraction with the physics on two threads; ``eval3d_policy_steps_per_s_3v3_b{B}`` and
     ``eval3d_batch_speedup_b16`` as before; ``eval3d_episodes_per_s_{3v3,9v9}``: episodes of
     ``run_episodes_3d_ids`` per second at the best B, one process, one thread (``episodes``
-    per team; default ``EPISODES``). The policy runs on one torch thread, as every 3D
-    evaluation of the product runs it (on two, each small call cost 2 to 4 times as much)."""
+    per team; default ``EPISODES``), and ``..._threads2`` the same episodes in one process with
+    the physics on two threads (``Pursuit3D(threads=2)``: the same records). The policy runs
+    on one torch thread, as every 3D evaluation of the product runs it (on two, each small
+    call cost 2 to 4 times as much)."""
     with torch_threads(1):  # as every 3D evaluation runs its policy (mamtp.cli, sweep units)
         return _bench_eval3d(policy_steps, batches, episodes)
 
@@ -249,9 +251,11 @@ def _bench_eval3d(policy_steps: int, batches: tuple[int, ...], episodes: dict[st
         out[f"eval3d_physics_fraction_{tag}_threads2"] = physics_fraction(
             task, policy, best, max(4, steps // best), threads=2)[0]
         count = (episodes or {}).get(tag, EPISODES[tag])
-        start = time.perf_counter()
-        run_episodes_3d_ids(task, policy, range(count), seed=0, batch=best)
-        out[f"eval3d_episodes_per_s_{tag}"] = count / (time.perf_counter() - start)
+        for threads, key in ((1, f"eval3d_episodes_per_s_{tag}"),
+                             (2, f"eval3d_episodes_per_s_{tag}_threads2")):
+            start = time.perf_counter()
+            run_episodes_3d_ids(task, policy, range(count), seed=0, batch=best, threads=threads)
+            out[key] = count / (time.perf_counter() - start)
     out["eval3d_batch_speedup_b16"] = (out["eval3d_policy_steps_per_s_3v3_b16"]
                                        / out["eval3d_policy_steps_per_s_3v3_b1"])
     return out

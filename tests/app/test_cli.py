@@ -94,6 +94,7 @@ def _check_mujoco_figures(out: dict) -> None:
         assert out[f"eval3d_physics_fraction_{team}"] == out[f"eval3d_physics_fraction_{team}_b{best}"]
         assert out[f"eval3d_physics_fraction_{team}_threads2"] > 0
         assert out[f"eval3d_episodes_per_s_{team}"] > 0
+        assert out[f"eval3d_episodes_per_s_{team}_threads2"] > 0
 
 
 @pytest.mark.mujoco
