@@ -54,7 +54,7 @@ class SimConfig:
     apf_lead: float = 0.1  # s: pursuers repel each other from their positions predicted this far
     crash_tilt_deg: float = 75.0  # a body z-axis tilted more than this is a flip
     crash_altitude_error: float = 1.0  # m from the flight altitude: loss of altitude
-    safety: str = DEFAULT_SAFETY  # pursuer-pursuer safety filter (mamtp_mj.sim3d.safety): off|cbf
+    safety: str = DEFAULT_SAFETY  # pursuer-pursuer safety filter (mamtp_mj.sim3d.safety)
 
     def __post_init__(self) -> None:
         if not (self.physics_timestep > 0 and math.isfinite(self.physics_timestep)):
@@ -152,7 +152,17 @@ class Quadrotors:
         self._quad_rows = np.arange(nb * self.scene.n_quads).reshape(nb, -1)
         self.commands = CommandChain(self.task, sim.border_brake, sim.border_lag,
                                      sim.turn_ff_tau, sim.evader_ff_tau, nb)
-        self.safety = make_filter(sim.safety, self.task)  # None: off
+        layer = make_filter(sim.safety, self.task)  # None: off
+        self.safety = None if layer is None else layer.step  # at the policy step
+        self.tick_safety = None if layer is None else layer.tick  # inside it
+        self.tick_every = 0 if layer is None else layer.every * sim.control_every
+        self.tick_lead = 0.0 if layer is None else layer.lead
+        self._gravity = float(np.linalg.norm(self.model.opt.gravity))  # m/s^2
+        # per arena and pursuer: the velocity set-point the tick filter gave (held between its
+        # calls) and where it changed the command
+        self._tick_cmd = np.zeros((nb, self.task.n_pursuers, 2))
+        self._tick_on = np.zeros((nb, self.task.n_pursuers), dtype=bool)
+        self._tick_counted = np.zeros(nb, dtype=bool)  # this step already counted as engaged
 
     def _make_evaders_intangible(self) -> None:
         # In the rules a capture (D_cap = 0.35 m) precedes any contact (0.2 m), but inside one
@@ -284,9 +294,13 @@ class Quadrotors:
         est_v = self.navigator.state[:, 7:9].reshape(nb, -1, 2)[:, :n]
         v_p = pursuer_velocity(est_p, head1, gather_targets(est_e, frame.assignment), task,
                                frame.has_target(), repulse_pos=est_p + self.sim.apf_lead * est_v)
+        self._tick_counted = ~frame.active  # this step not yet counted as engaged
+        self._tick_on[:] = False
         if self.safety is not None:  # the commanded velocity, minimally changed to keep apart
             safe = self.safety(est_p, est_v, v_p)
-            self.safety_steps += np.any(safe != v_p, axis=(1, 2)) & frame.active
+            changed = np.any(safe != v_p, axis=(1, 2)) & frame.active
+            self.safety_steps += changed
+            self._tick_counted |= changed
             v_p = safe
         ref = self.controller.reference
         ref = true0[..., :2] if ref is None else ref.reshape(nb, -1, 2)
@@ -333,6 +347,8 @@ class Quadrotors:
         est = nav.state
         yaw_e = nav.yaw.reshape(nb, -1)[:, n:]
         sp = self.commands.setpoints(frac, est[:, :2], est[:, 7:9], yaw_e)
+        if self.tick_safety is not None:
+            vel_path = self._tick_filter(k, sp.vel_xy, vel_path)
         rows = None  # every quad, or only those of the live arenas (the others stand still)
         if len(live_idx) < nb:
             rows = self._quad_rows[live_idx].reshape(-1)
@@ -340,6 +356,61 @@ class Quadrotors:
                                          acc_xy_ff=sp.acc_xy_ff, path_vel_xy=vel_path, rows=rows)
         # written to each live arena's MjData just before its physics step (_step_arenas)
         self._ctrl_all[:, self._ctrl_cols] = thrust.reshape(nb, -1)
+
+    def _tick_filter(self, k: int, vel_sp: np.ndarray, vel_path: np.ndarray) -> np.ndarray:
+        """The tick filter on the pursuers' velocity set-points ``vel_sp`` [B N, 2] (in place)
+        every ``tick_every`` physics steps, from the estimate; its commands are held in
+        between. Returns the path velocities [B N, 2] with the filtered quads' set-points in
+        place of ``vel_path`` (a copy), so that their references move with them."""
+        nb, n = self.num_envs, self.n
+        want = vel_sp.reshape(nb, -1, 2)[:, :n]
+        if k % self.tick_every == 0:
+            est = self.navigator.state.reshape(nb, -1, self.navigator.state.shape[-1])[:, :n]
+            pos, vel = self._predicted(est)
+            pull = self._reference_pull(est[..., :2], want)
+            safe = self.tick_safety(pos, vel, want, pull)
+            self._tick_on = np.any(safe != want, axis=-1)
+            self._tick_cmd = safe
+            self.safety_steps += self._tick_on.any(axis=1) & ~self._tick_counted
+            self._tick_counted |= self._tick_on.any(axis=1)
+        if self._tick_on.any():
+            m = self.scene.n_quads - n
+            on = np.concatenate([self._tick_on, np.zeros((nb, m), bool)], axis=1).reshape(-1)
+            held = np.concatenate([self._tick_cmd, np.zeros((nb, m, 2))], axis=1).reshape(-1, 2)
+            vel_sp[on] = held[on]
+            vel_path = vel_path.copy()
+            vel_path[on] = held[on]
+        return vel_path
+
+    def _predicted(self, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Estimated positions and velocities [..., 2] of the states [..., 13] ``tick_lead`` s
+        ahead at the horizontal acceleration of the present tilt (what a quad does before a
+        new command acts: its attitude and motors lag)."""
+        lead, pos, vel = self.tick_lead, est[..., :2], est[..., 7:9]
+        if lead <= 0:
+            return pos, vel
+        w, x, y, z = (est[..., k] for k in range(3, 7))
+        up = np.maximum(1.0 - 2.0 * (x * x + y * y), 0.5)  # z of the body z-axis
+        # thrust balancing gravity: horizontal acceleration g * (body z)_xy / (body z)_z
+        acc = np.stack([2.0 * (x * z + w * y), 2.0 * (y * z - w * x)], axis=-1) * (
+            self._gravity / up)[..., None]
+        return pos + vel * lead + 0.5 * acc * lead**2, vel + acc * lead
+
+    def _reference_pull(self, pos: np.ndarray, vel_sp: np.ndarray) -> np.ndarray:
+        """The controller's acceleration toward its reference [B, n, 2] (m/s^2) for pursuers
+        at ``pos`` with set-points ``vel_sp`` [B, n, 2] (as the control law computes it: the
+        reference error clipped to ``max_ref_error``, softer along the set-point)."""
+        g, nb, n = self.controller.gains, self.num_envs, self.n
+        ref = self.controller.reference
+        if ref is None:
+            return np.zeros_like(pos)
+        err = ref.reshape(nb, -1, 2)[:, :n] - pos
+        norm = np.linalg.norm(err, axis=-1, keepdims=True)
+        err = err * np.minimum(1.0, g.max_ref_error / np.maximum(norm, 1e-9))
+        speed = np.linalg.norm(vel_sp, axis=-1, keepdims=True)
+        u = vel_sp / np.maximum(speed, 1e-9) * np.minimum(1.0, speed / 0.1)
+        along = np.sum(err * u, axis=-1, keepdims=True) * u
+        return g.omega_xy**2 * (err - along + g.along_frac * along)
 
     def _physics_step(self, live_idx: list[int], contact: np.ndarray) -> list[int]:
         """One ``mj_step`` of every live arena (on ``threads`` threads, each a contiguous share

@@ -29,10 +29,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from mamtp.controllers.tracking import Gains
 
 from mamtp_mj.task import TaskConfig
 
-SafetyFilter = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+SafetyFilter = Callable[..., np.ndarray]  # (pos, vel, cmd[, pull]) -> cmd', each [..., n, 2]
 _TOL = 1e-9  # m/s: a half-plane holds within this (the corners and edges are computed)
 
 
@@ -45,6 +46,7 @@ class CbfParams:
     gamma: float = 3.0  # 1/s: how fast h may fall toward 0 (h' >= -gamma h)
     tau: float = 0.3  # s: the velocity loop's time constant (u = (v_cmd - v) / tau)
     reach: float = 1.5  # m: pairs farther apart are never constrained
+    max_speed: float = float("inf")  # m/s: a filtered command is scaled down to this speed
 
     def __post_init__(self) -> None:
         for name in ("distance", "brake", "gamma", "tau"):
@@ -69,12 +71,14 @@ def barrier(pos: np.ndarray, vel: np.ndarray, p: CbfParams) -> np.ndarray:
     return np.where(eye, np.inf, h)
 
 
-def half_planes(pos: np.ndarray, vel: np.ndarray, p: CbfParams
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def half_planes(pos: np.ndarray, vel: np.ndarray, p: CbfParams,
+                pull: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each quad's half of every pair constraint as a half-plane of its velocity command
     ``g . v_cmd <= c``: returns ``g`` [..., n, n, 2] (row i, column j: the pair (i, j); unit
     vectors), ``c`` [..., n, n] m/s and the mask [..., n, n] of the constrained pairs
-    (near, i != j). ``pos``, ``vel`` [..., n, 2]: estimated positions (m), velocities (m/s)."""
+    (near, i != j). ``pos``, ``vel`` [..., n, 2]: estimated positions (m), velocities (m/s);
+    ``pull`` [..., n, 2] (m/s^2, default 0): the acceleration a quad gets whatever its
+    velocity command (the controller's pull toward its reference), u = pull + (v_cmd - v) / tau."""
     dp = pos[..., :, None, :] - pos[..., None, :, :]
     dv = vel[..., :, None, :] - vel[..., None, :, :]
     d = np.sqrt(np.sum(dp * dp, axis=-1))
@@ -90,8 +94,11 @@ def half_planes(pos: np.ndarray, vel: np.ndarray, p: CbfParams
     h = room + closing
     beta = (p.gamma * h + 2.0 * p.brake * closing / room
             + (np.sum(dv * dv, axis=-1) - closing**2) / safe_d)
-    # n . (v_cmd - v) / tau >= -beta / 2  <=>  -n . v_cmd <= tau beta / 2 - n . v
+    # n . (pull + (v_cmd - v) / tau) >= -beta / 2
+    #   <=>  -n . v_cmd <= tau beta / 2 + tau n . pull - n . v
     c = 0.5 * p.tau * beta - np.sum(unit * vel[..., :, None, :], axis=-1)
+    if pull is not None:
+        c = c + p.tau * np.sum(unit * pull[..., :, None, :], axis=-1)
     return -unit, np.where(near, c, 1.0), near
 
 
@@ -142,25 +149,61 @@ def _project_outside(x: np.ndarray, g: np.ndarray, c: np.ndarray, mask: np.ndarr
 
 
 def cbf_filter(params: CbfParams) -> SafetyFilter:
-    """The ``cbf`` filter: ``(pos, vel, cmd) -> cmd'``, each [..., n, 2] (m, m/s, m/s), over
-    any leading batch axes (arenas); an infeasible quad's command is 0 m/s (it brakes)."""
-    def apply(pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray) -> np.ndarray:
-        g, c, near = half_planes(pos, vel, params)
+    """The ``cbf`` filter: ``(pos, vel, cmd[, pull]) -> cmd'``, each [..., n, 2] (m, m/s,
+    m/s, m/s^2), over any leading batch axes (arenas); an infeasible quad's command is 0 m/s
+    (it brakes), a changed one is scaled down to ``max_speed``."""
+    def apply(pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray,
+              pull: np.ndarray | None = None) -> np.ndarray:
+        g, c, near = half_planes(pos, vel, params, pull)
         out, feasible = project_half_planes(cmd, g, c, near)
-        return np.where(feasible[..., None], out, 0.0)
+        out = np.where(feasible[..., None], out, 0.0)
+        if np.isfinite(params.max_speed):  # a changed command at most max_speed
+            speed = np.linalg.norm(out, axis=-1, keepdims=True)
+            changed = np.any(out != cmd, axis=-1, keepdims=True)
+            scale = np.minimum(1.0, params.max_speed / np.maximum(speed, 1e-12))
+            out = np.where(changed & (scale < 1.0), out * scale, out)
+        return out
 
     return apply
 
 
-def _off(task: TaskConfig) -> SafetyFilter | None:
+@dataclass(frozen=True)
+class SafetyLayer:
+    """What a filter name puts into the command chain: ``step`` on the 2D velocity once per
+    policy step; ``tick`` (if any) on the pursuers' velocity set-points inside the step, every
+    ``every`` control ticks, at the states predicted ``lead`` s ahead and with the
+    controller's pull toward its reference."""
+
+    step: SafetyFilter
+    tick: SafetyFilter | None = None
+    every: int = 0  # control ticks between two ``tick`` calls
+    lead: float = 0.0  # s: the tick filter judges the pairs this far ahead
+
+
+def _off(task: TaskConfig) -> SafetyLayer | None:
     return None
 
 
-def _cbf(task: TaskConfig) -> SafetyFilter:
-    return cbf_filter(CbfParams(distance=task.body_diameter + 0.1))
+def _cbf(task: TaskConfig) -> SafetyLayer:
+    return SafetyLayer(cbf_filter(CbfParams(distance=task.body_diameter + 0.1)))
 
 
-FILTERS: dict[str, Callable[[TaskConfig], SafetyFilter | None]] = {"off": _off, "cbf": _cbf}
+def _cbf100(task: TaskConfig, every: int = 5, lead: float = 0.12, max_speed: float = 1.5
+            ) -> SafetyLayer:
+    """``cbf`` plus the same barrier every ``every`` control ticks (100 Hz at 500 Hz control)
+    on the velocity set-points: each quad modelled as its velocity loop is (time constant 1 /
+    Kv, plus the pull of its reference), the pairs judged at the states ``lead`` s ahead at
+    the acceleration of the present tilt (the attitude and motor lag before a new command
+    acts), every filtered command at most ``max_speed`` m/s."""
+    gains, distance = Gains(), task.body_diameter + 0.1
+    tick = CbfParams(distance=distance, tau=1.0 / (2 * gains.zeta_xy * gains.omega_xy),
+                     max_speed=max_speed)
+    step = CbfParams(distance=distance, max_speed=max_speed)
+    return SafetyLayer(cbf_filter(step), cbf_filter(tick), every=every, lead=lead)
+
+
+FILTERS: dict[str, Callable[[TaskConfig], SafetyLayer | None]] = {
+    "off": _off, "cbf": _cbf, "cbf100": _cbf100}
 DEFAULT = "cbf"
 
 
@@ -171,6 +214,6 @@ def check_name(name: str) -> str:
     return name
 
 
-def make_filter(name: str, task: TaskConfig) -> SafetyFilter | None:
+def make_filter(name: str, task: TaskConfig) -> SafetyLayer | None:
     """The filter ``name`` for ``task`` (None for ``off``)."""
     return FILTERS[check_name(name)](task)

@@ -147,8 +147,8 @@ def test_render_3d_from_a_fresh_process_without_mujoco_gl(tmp_path):
     (["eval", "--policy", "pn", "--checkpoint", "x.pt"], "not allowed with argument --policy"),
     (["eval", "--sensors", "perfect"], "argument --sensors: invalid choice: 'perfect'"),
     (["render", "--out", "video.gif"], "must name an .mp4 file"),
-    (["eval", "--sim", "3d", "--safety", "cfb"], "--safety 'cfb' is not allowed: one of off, cbf"),
-    (["sim2sim", "--safety", "cfb"], "--safety 'cfb' is not allowed: one of off, cbf"),
+    (["eval", "--sim", "3d", "--safety", "cfb"], "--safety 'cfb' is not allowed: one of off, cbf, cbf100"),
+    (["sim2sim", "--safety", "cfb"], "--safety 'cfb' is not allowed: one of off, cbf, cbf100"),
     (["eval", "--safety", "cbf"], "--safety cbf is for --sim 3d: the 2D model has no quads"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
 ])

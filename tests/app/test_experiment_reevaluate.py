@@ -138,7 +138,7 @@ def test_the_safety_filter_is_a_setting_of_the_reevaluation_and_names_its_folder
     assert settings_for(sweep, None, None).safety == "cbf"
     off = settings_for(sweep, 100, None, "off")
     assert off.tag() == "3d-100-rtk-off" and off.unit_settings(sweep)["safety"] == "off"
-    with pytest.raises(ValueError, match="safety='nope' is not allowed: one of off, cbf"):
+    with pytest.raises(ValueError, match="safety='nope' is not allowed: one of off, cbf, cbf100"):
         settings_for(sweep, None, None, "nope")
 
 

@@ -87,7 +87,7 @@ def test_grid_and_cells_expand_to_readable_cells():
     (("episodes_2d = 3", "episodes_2d = 0"), "episodes_2d=0"),
     (("episodes_2d = 3", "episodes_2d = 2.5"), "episodes_2d"),
     (('sensors = "ideal"', 'sensors = "perfect"'), "one of ideal, rtk, degraded"),
-    (('sensors = "ideal"', 'sensors = "ideal"\nsafety = "cfb"'), "one of off, cbf"),
+    (('sensors = "ideal"', 'sensors = "ideal"\nsafety = "cfb"'), "one of off, cbf, cbf100"),
     (("max_steps = 12", "max_stepz = 12"), "unknown task field"),
 ])
 def test_a_bad_sweep_file_is_one_line_and_exit_2(tmp_path, capsys, edit, needle):

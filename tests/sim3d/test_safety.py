@@ -103,7 +103,7 @@ def test_batched_arenas_give_each_arenas_own_result_bit_for_bit(arenas):
 
 
 def test_a_bad_name_is_one_line_naming_it_and_the_choices():
-    with pytest.raises(ValueError, match=r"^safety='cfb' is not allowed: one of off, cbf$"):
+    with pytest.raises(ValueError, match=r"^safety='cfb' is not allowed: one of off, cbf, cbf100$"):
         SimConfig(safety="cfb")
     assert safety.make_filter("off", TaskConfig()) is None
 
@@ -140,6 +140,8 @@ def test_two_quads_commanded_head_on_never_come_within_the_collision_distance(of
     task = TaskConfig()
     assert _head_on("off", offset) < task.body_diameter  # without the layer they collide
     assert _head_on("cbf", offset) > task.body_diameter
+    # inside the step, with the lag modelled, the pair keeps the safety distance itself
+    assert _head_on("cbf100", offset) > safety.CbfParams().distance - 0.03
 
 
 def _crowd(seed: int, steps: int, name: str = "cbf") -> tuple[float, bool]:
@@ -182,6 +184,13 @@ def test_a_random_policy_in_a_crowded_9v9_arena_never_collides_while_feasible(se
     assert least > TaskConfig().body_diameter
 
 
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])
+def test_cbf100_keeps_the_crowded_9v9_arena_apart(seed):
+    least, feasible = _crowd(seed, steps=40, name="cbf100")
+    assert feasible
+    assert least > TaskConfig().body_diameter
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 4])
 def test_without_the_layer_the_same_crowded_episodes_collide(seed):
@@ -207,7 +216,7 @@ def test_the_filter_on_two_or_three_quads_is_each_quads_projection(fleet):
             assert np.array_equal(out[i], [0.0, 0.0])
 
 
-@pytest.mark.parametrize("name", ["off", "cbf"])
+@pytest.mark.parametrize("name", ["off", "cbf", "cbf100"])
 def test_the_3d_summary_names_the_filter(name):
     from mamtp_mj.evaluation.eval3d import evaluate_3d
 
@@ -219,7 +228,8 @@ def test_the_3d_summary_names_the_filter(name):
         safety.DEFAULT
 
 
-def test_episodes_where_the_layer_never_acts_are_those_flown_without_it():
+@pytest.mark.parametrize("name", ["cbf", pytest.param("cbf100", marks=pytest.mark.slow)])
+def test_episodes_where_the_layer_never_acts_are_those_flown_without_it(name):
     """``safety_steps`` counts the policy steps whose commands the layer changed; an episode
     with none is, record for record, the episode flown with ``off`` (the layer returns the
     commands bit for bit), and ``off`` never counts one."""
@@ -229,12 +239,99 @@ def test_episodes_where_the_layer_never_acts_are_those_flown_without_it():
     task = TaskConfig(n_pursuers=4, n_evaders=4, relative_speed=0.8, max_steps=60,
                       observe_rates=False)
     policy = pure_pursuit_policy(task)
-    runs = {name: run_episodes_3d_ids(task, policy, range(6), seed=1, batch=6,
-                                      sim=SimConfig(safety=name)) for name in ("cbf", "off")}
-    engaged = [e for e, r in enumerate(runs["cbf"]) if r["safety_steps"] > 0]
+    runs = {s: run_episodes_3d_ids(task, policy, range(6), seed=1, batch=6,
+                                      sim=SimConfig(safety=s)) for s in (name, "off")}
+    engaged = [e for e, r in enumerate(runs[name]) if r["safety_steps"] > 0]
     assert 0 < len(engaged) < 6  # both kinds of episode happened
     assert all(r["safety_steps"] == 0 for r in runs["off"])
-    for e, r in enumerate(runs["cbf"]):
+    for e, r in enumerate(runs[name]):
         if r["safety_steps"] == 0:
             assert r == runs["off"][e]
-    assert summarize_3d(runs["cbf"])["safety_engaged_rate"] == len(engaged) / 6
+    assert summarize_3d(runs[name])["safety_engaged_rate"] == len(engaged) / 6
+
+
+# ---- cbf100: the filter inside the step ----
+@given(fleets(), st.floats(0.2, 2.0))
+@settings(max_examples=60, deadline=None)
+def test_a_changed_command_is_at_most_max_speed_and_an_unchanged_one_is_kept(fleet, vmax):
+    pos, vel, cmd = fleet
+    bounded = safety.cbf_filter(safety.CbfParams(max_speed=vmax))(pos, vel, cmd)
+    free = FILTER(pos, vel, cmd)
+    kept = np.all(free == cmd, axis=-1)
+    assert np.array_equal(bounded[kept], cmd[kept])  # whatever its speed
+    assert np.all(np.linalg.norm(bounded[~kept], axis=-1) <= vmax + 1e-12)
+    slow = ~kept & (np.linalg.norm(free, axis=-1) <= vmax)
+    assert np.array_equal(bounded[slow], free[slow])
+
+
+@given(fleets(), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0))
+@settings(max_examples=60, deadline=None)
+def test_a_pull_enters_the_constraint_as_tau_times_its_acceleration(fleet, ax, ay):
+    """u = pull + (v_cmd - v) / tau: a pull p moves every half-plane of quad i by tau n . p."""
+    pos, vel, _ = fleet
+    pull = np.zeros_like(pos)
+    pull[0] = (ax, ay)
+    g0, c0, near0 = safety.half_planes(pos, vel, PARAMS)
+    g1, c1, near1 = safety.half_planes(pos, vel, PARAMS, pull)
+    assert np.array_equal(g0, g1) and np.array_equal(near0, near1)
+    shift = PARAMS.tau * np.sum(-g0[0] * pull[0], axis=-1)
+    np.testing.assert_allclose((c1 - c0)[0][near0[0]], shift[near0[0]], atol=1e-12)
+    np.testing.assert_array_equal(c1[1:], c0[1:])
+
+
+def _quads(name: str = "cbf100") -> Quadrotors:
+    return Quadrotors(TaskConfig(n_pursuers=2, n_evaders=1), 1, "ideal", SimConfig(safety=name))
+
+
+def test_the_prediction_follows_the_acceleration_of_the_present_tilt():
+    """A quad pitched by theta about y in level flight accelerates at g tan(theta) along +x."""
+    quads = _quads()
+    theta, lead = 0.2, quads.tick_lead
+    est = np.zeros((1, 13))
+    est[0, 3:7] = [np.cos(theta / 2), 0.0, np.sin(theta / 2), 0.0]  # wxyz about +y
+    est[0, 0:2], est[0, 7:9] = (1.0, -2.0), (0.5, 0.25)
+    pos, vel = quads._predicted(est)
+    acc = quads._gravity * np.tan(theta)
+    np.testing.assert_allclose(vel[0], [0.5 + acc * lead, 0.25], atol=1e-12)
+    np.testing.assert_allclose(pos[0], [1.0 + 0.5 * lead + 0.5 * acc * lead**2,
+                                        -2.0 + 0.25 * lead], atol=1e-12)
+    assert lead == 0.12 and _quads("cbf").tick_lead == 0.0
+
+
+@pytest.mark.parametrize("err, sp, expected", [
+    ((0.1, 0.0), (1.0, 0.0), "along"),  # ahead along the set-point: the softer gain
+    ((0.0, 0.1), (1.0, 0.0), "across"),
+    ((0.5, 0.0), (0.0, 0.0), "clipped"),  # at rest, an error beyond max_ref_error is clipped
+])
+def test_the_reference_pull_is_the_control_laws(err, sp, expected):
+    quads = _quads()
+    g = quads.controller.gains
+    quads.controller.reset(np.tile(np.r_[0, 0, 1.5, 1, 0, 0, 0, np.zeros(6)], (3, 1)))
+    quads.controller._batch.cmd[0, 7:9] = err  # pursuer 0's reference, the quad at 0
+    pull = quads._reference_pull(np.zeros((1, 2, 2)), np.array([[sp, sp]], dtype=float))[0, 0]
+    kp = g.omega_xy**2
+    want = {"along": (g.along_frac * kp * 0.1, 0.0), "across": (0.0, kp * 0.1),
+            "clipped": (kp * g.max_ref_error, 0.0)}[expected]
+    np.testing.assert_allclose(pull, want, atol=1e-12)
+
+
+def test_cbf100_over_batched_arenas_flies_each_arena_alone():
+    """Two crowded 9v9 arenas (APF off, random turns) flown together with ``cbf100`` give
+    each one's true states flown alone (the tick filter is batched over arenas)."""
+    task = TaskConfig(n_pursuers=9, n_evaders=9, max_steps=12, apf=False)
+    rng = np.random.default_rng(3)
+    acts = rng.uniform(-1, 1, (12, 2, 9))
+    sim = SimConfig(safety="cbf100")
+    both = Pursuit3D(task, seed=[5, 6], sim=sim, num_envs=2)
+    both.reset()
+    alone = [Pursuit3D(task, seed=[s], sim=sim) for s in (5, 6)]
+    for env in alone:
+        env.reset()
+    engaged = 0
+    for t in range(12):
+        both.step(acts[t])
+        for b, env in enumerate(alone):
+            env.step(acts[t, b][None])
+            np.testing.assert_allclose(both.true_states()[b], env.true_states()[0], atol=1e-9)
+        engaged += int(both.quads._tick_on.any())
+    assert engaged > 0  # the tick filter acted
