@@ -67,6 +67,8 @@ def test_bad_input_is_one_line_and_exit_code_2(capsys, args, needle):
                  marks=pytest.mark.mujoco),
     pytest.param("controller", ["controller_us_per_quad", "controller_us_per_quad_single"],
                  marks=pytest.mark.mujoco),
+    pytest.param("safety", ["safety_filter_over_step", "safety_cbf100_over_step"],
+                 marks=pytest.mark.mujoco),
 ])
 def test_bench_quick_prints_json_with_its_headline_keys(capsys, name, keys):
     import torch
