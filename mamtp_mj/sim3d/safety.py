@@ -115,8 +115,15 @@ def project_half_planes(x: np.ndarray, g: np.ndarray, c: np.ndarray, mask: np.nd
     out, feasible = x.copy(), np.ones(inside.shape, dtype=bool)
     outside = ~inside
     if outside.any():
-        out[outside], feasible[outside] = _project_outside(x[outside], g[outside], c[outside],
-                                                           mask[outside], slack[outside])
+        # only each point's constrained half-planes, in their order (the others hold anyway)
+        m = mask[outside]
+        order = np.argsort(~m, axis=-1, kind="stable")[:, : int(m.sum(axis=-1).max())]
+
+        def take(a: np.ndarray) -> np.ndarray:
+            return np.take_along_axis(a, order if a.ndim == 2 else order[..., None], axis=1)
+
+        out[outside], feasible[outside] = _project_outside(
+            x[outside], take(g[outside]), take(c[outside]), take(m), take(slack[outside]))
     return out, feasible
 
 
