@@ -66,13 +66,20 @@ def test_after_filtering_every_feasible_quad_satisfies_its_constraints(fleet):
 
 
 def _oracle(x: np.ndarray, g: np.ndarray, c: np.ndarray) -> tuple[bool, np.ndarray | None]:
-    """Feasibility by linprog, the projection by SLSQP."""
-    lp = linprog(np.zeros(2), A_ub=g, b_ub=c, bounds=[(None, None)] * 2, method="highs")
+    """Feasibility by linprog, the projection by SLSQP, started from the feasible point
+    nearest ``x`` in the L1 norm (another linprog: a start far out in a thin wedge of nearly
+    parallel edges would not converge)."""
+    k = len(c)
+    eye = np.eye(2)
+    a_ub = np.block([[g, np.zeros((k, 2))], [eye, -eye], [-eye, -eye]])
+    b_ub = np.concatenate([c, x, -x])
+    lp = linprog(np.r_[0.0, 0.0, 1.0, 1.0], A_ub=a_ub, b_ub=b_ub,
+                 bounds=[(None, None)] * 2 + [(0, None)] * 2, method="highs")
     if lp.status != 0:
         return False, None
     cons = [{"type": "ineq", "fun": lambda y, k=k: c[k] - g[k] @ y, "jac": lambda y, k=k: -g[k]}
             for k in range(len(c))]
-    res = minimize(lambda y: np.sum((y - x) ** 2), lp.x, jac=lambda y: 2 * (y - x),
+    res = minimize(lambda y: np.sum((y - x) ** 2), lp.x[:2], jac=lambda y: 2 * (y - x),
                    constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
     return True, res.x
 
