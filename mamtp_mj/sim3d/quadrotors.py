@@ -158,10 +158,13 @@ class Quadrotors:
         self.tick_every = 0 if layer is None else layer.every * sim.control_every
         self.tick_lead = 0.0 if layer is None else layer.lead
         self._gravity = float(np.linalg.norm(self.model.opt.gravity))  # m/s^2
-        # per arena and pursuer: the velocity set-point the tick filter gave (held between its
-        # calls) and where it changed the command
-        self._tick_cmd = np.zeros((nb, self.task.n_pursuers, 2))
+        # the tick filter's last call, held until the next: where it changed a pursuer's
+        # command [B, n], those quads' rows of the [B N] arrays, their set-points, and the path
+        # velocities with them in place (None where it changed nothing)
         self._tick_on = np.zeros((nb, self.task.n_pursuers), dtype=bool)
+        self._tick_rows = np.zeros(0, dtype=np.int64)
+        self._tick_vals = np.zeros((0, 2))
+        self._tick_path: np.ndarray | None = None
         self._tick_counted = np.zeros(nb, dtype=bool)  # this step already counted as engaged
 
     def _make_evaders_intangible(self) -> None:
@@ -295,7 +298,6 @@ class Quadrotors:
         v_p = pursuer_velocity(est_p, head1, gather_targets(est_e, frame.assignment), task,
                                frame.has_target(), repulse_pos=est_p + self.sim.apf_lead * est_v)
         self._tick_counted = ~frame.active  # this step not yet counted as engaged
-        self._tick_on[:] = False
         if self.safety is not None:  # the commanded velocity, minimally changed to keep apart
             safe = self.safety(est_p, est_v, v_p)
             changed = np.any(safe != v_p, axis=(1, 2)) & frame.active
@@ -359,28 +361,31 @@ class Quadrotors:
 
     def _tick_filter(self, k: int, vel_sp: np.ndarray, vel_path: np.ndarray) -> np.ndarray:
         """The tick filter on the pursuers' velocity set-points ``vel_sp`` [B N, 2] (in place)
-        every ``tick_every`` physics steps, from the estimate; its commands are held in
-        between. Returns the path velocities [B N, 2] with the filtered quads' set-points in
-        place of ``vel_path`` (a copy), so that their references move with them."""
-        nb, n = self.num_envs, self.n
-        want = vel_sp.reshape(nb, -1, 2)[:, :n]
+        every ``tick_every`` physics steps (always at the step's first), from the estimate;
+        its commands are held in between. Returns the path velocities [B N, 2]: ``vel_path``,
+        or a copy with the filtered quads' set-points in place, so that their references move
+        with them (``vel_path`` is the same for every tick of a step)."""
         if k % self.tick_every == 0:
+            nb, n = self.num_envs, self.n
+            want = vel_sp.reshape(nb, -1, 2)[:, :n]
             est = self.navigator.state.reshape(nb, -1, self.navigator.state.shape[-1])[:, :n]
             pos, vel = self._predicted(est)
-            pull = self._reference_pull(est[..., :2], want)
-            safe = self.tick_safety(pos, vel, want, pull)
+            safe = self.tick_safety(pos, vel, want, self._reference_pull(est[..., :2], want))
             self._tick_on = np.any(safe != want, axis=-1)
-            self._tick_cmd = safe
-            self.safety_steps += self._tick_on.any(axis=1) & ~self._tick_counted
-            self._tick_counted |= self._tick_on.any(axis=1)
-        if self._tick_on.any():
-            m = self.scene.n_quads - n
-            on = np.concatenate([self._tick_on, np.zeros((nb, m), bool)], axis=1).reshape(-1)
-            held = np.concatenate([self._tick_cmd, np.zeros((nb, m, 2))], axis=1).reshape(-1, 2)
-            vel_sp[on] = held[on]
-            vel_path = vel_path.copy()
-            vel_path[on] = held[on]
-        return vel_path
+            engaged = self._tick_on.any(axis=1)
+            self.safety_steps += engaged & ~self._tick_counted
+            self._tick_counted |= engaged
+            arena, quad = np.nonzero(self._tick_on)
+            self._tick_rows = arena * self.scene.n_quads + quad
+            self._tick_vals = safe[arena, quad]
+            self._tick_path = None
+            if len(self._tick_rows):
+                self._tick_path = vel_path.copy()
+                self._tick_path[self._tick_rows] = self._tick_vals
+        if self._tick_path is None:
+            return vel_path
+        vel_sp[self._tick_rows] = self._tick_vals
+        return self._tick_path
 
     def _predicted(self, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Estimated positions and velocities [..., 2] of the states [..., 13] ``tick_lead`` s
