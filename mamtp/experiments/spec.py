@@ -153,8 +153,9 @@ SCENARIO_FIELDS = ("n_pursuers", "n_evaders", "relative_speed", "allocation", "e
 @dataclass(frozen=True)
 class Geometry:
     """A task preset applied to every cell of every figure (``--geometry NAME``): its fields
-    except :data:`SCENARIO_FIELDS`, over the figure file's ``[task]`` and under the series' and
-    the grid's fields."""
+    except :data:`SCENARIO_FIELDS` and the team-size fields it leaves at their resolved
+    default (those follow each cell's team: Fig. 8 keeps its n > 6 values), over the figure
+    file's ``[task]`` and under the series' and the grid's fields."""
 
     name: str
     task: dict[str, Any]
@@ -171,8 +172,8 @@ def geometry(name: str) -> Geometry:
     raw = read_toml(name)
     _check_task_file(raw, name)
     data = dict(raw["task"]) if "task" in raw else dict(raw)
-    task_from_dict(data, source=name)  # every field checked
-    fields = {k: v for k, v in data.items() if k not in SCENARIO_FIELDS}
+    chosen = task_from_dict(data, source=name).to_dict(explicit_only=True)  # every field checked
+    fields = {k: v for k, v in data.items() if k not in SCENARIO_FIELDS and k in chosen}
     return Geometry(Path(name).stem, fields)
 
 

@@ -39,6 +39,30 @@ def test_a_geometry_sets_every_cells_task_but_not_the_figures_axes(preset):
                                              before.allocation, before.max_steps)
 
 
+TEAM_SIZE = ("max_steps", "avoid_radius", "apf_gamma")
+
+
+def test_the_shipped_literal_preset_leaves_the_team_size_fields_to_each_cell():
+    """``configs/paper_literal.toml`` states the 3v3 resolution of the team-size fields; under
+    it Fig. 8 keeps its n > 6 values (1000 steps, D_cz 0.5 m, gamma 1/10; POLICY3-no its
+    n <= 6 collision pair), and a preset that chooses one of them sets it everywhere."""
+    geo = geometry("paper_literal")
+    assert geo.task["dt"] == 0.5 and set(TEAM_SIZE) & set(geo.task) == set()
+    for name in ("fig7", "fig8"):
+        own = {c.id: c.task for c in figure_sweep(FIGURES[name], PROFILES["quick"]).cells}
+        cells = figure_sweep(FIGURES[name], PROFILES["quick"], geometry=geo).cells
+        for cell in cells:
+            assert [getattr(cell.task, f) for f in TEAM_SIZE] == \
+                [getattr(own[cell.id], f) for f in TEAM_SIZE]
+        if name == "fig8":
+            assert {(c.task.max_steps, c.task.avoid_radius, c.task.apf_gamma)
+                    for c in cells} == {(1000, 0.5, 0.1), (1000, 0.7, 0.5)}
+    chosen = {**geo.task, "avoid_radius": 0.6}
+    cells = figure_sweep(FIGURES["fig8"], PROFILES["quick"],
+                         geometry=type(geo)("x", chosen)).cells
+    assert {c.task.avoid_radius for c in cells if c.series != "policy3-no"} == {0.6}
+
+
 def test_without_a_geometry_the_sweeps_are_unchanged_and_the_paper_profile_too():
     """The default is the project's reading: the same sweeps as before (the running paper
     profile's folder resumes)."""
