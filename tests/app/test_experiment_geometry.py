@@ -11,7 +11,7 @@ import pytest
 
 from mamtp.cli import main
 from mamtp.experiments.run import default_out, plan
-from mamtp.experiments.spec import FIGURES, PROFILES, SCENARIO_FIELDS, figure_sweep, geometry
+from mamtp.experiments.spec import FIGURES, PROFILES, SCENARIO_FIELDS, Geometry, figure_sweep, geometry
 
 LITERAL = {"pursuer_speed": 1.16, "dt": 0.5, "max_turn_rate": math.pi / 5}
 
@@ -59,7 +59,7 @@ def test_the_shipped_literal_preset_leaves_the_team_size_fields_to_each_cell():
                     for c in cells} == {(1000, 0.5, 0.1), (1000, 0.7, 0.5)}
     chosen = {**geo.task, "avoid_radius": 0.6}
     cells = figure_sweep(FIGURES["fig8"], PROFILES["quick"],
-                         geometry=type(geo)("x", chosen)).cells
+                         geometry=Geometry("x", chosen)).cells
     assert {c.task.avoid_radius for c in cells if c.series != "policy3-no"} == {0.6}
 
 

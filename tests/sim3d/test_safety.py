@@ -69,9 +69,8 @@ def _oracle(x: np.ndarray, g: np.ndarray, c: np.ndarray) -> tuple[bool, np.ndarr
     """Feasibility by linprog, the projection by SLSQP, started from the feasible point
     nearest ``x`` in the L1 norm (another linprog: a start far out in a thin wedge of nearly
     parallel edges would not converge)."""
-    k = len(c)
     eye = np.eye(2)
-    a_ub = np.block([[g, np.zeros((k, 2))], [eye, -eye], [-eye, -eye]])
+    a_ub = np.block([[g, np.zeros((len(c), 2))], [eye, -eye], [-eye, -eye]])
     b_ub = np.concatenate([c, x, -x])
     lp = linprog(np.r_[0.0, 0.0, 1.0, 1.0], A_ub=a_ub, b_ub=b_ub,
                  bounds=[(None, None)] * 2 + [(0, None)] * 2, method="highs")
