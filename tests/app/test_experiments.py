@@ -85,6 +85,24 @@ def test_every_figure_resolves_under_every_profile_that_covers_it_with_the_paper
         figure_sweep(FIGURES["fig11"], PROFILES["quick"]).to_dict()  # one sweep for both
 
 
+COMMITTED = Path(__file__).resolve().parents[2] / "results" / "experiments"
+
+
+@pytest.mark.parametrize("name", [f for f in FIGURES])
+def test_each_committed_quick_figure_is_resumed_by_its_sweep_unchanged(name):
+    """Rerunning ``mamtp experiment FIG`` on the committed folder draws it again: the figure's
+    quick sweep has the cells and evaluation settings its folder was flown with (the safety
+    layer pinned in the figure's file, whatever the current default)."""
+    import tomllib
+
+    from mamtp.experiments.run import folder_of
+    from mamtp.sweep.spec import changed_cells
+
+    sweep = figure_sweep(FIGURES[name], PROFILES["quick"])
+    folder = folder_of(COMMITTED, sweep)
+    assert changed_cells(tomllib.loads((folder / "sweep.toml").read_text()), sweep) == []
+
+
 def test_the_paper_profile_is_one_sweep_of_the_dao_cells_with_the_papers_stated_settings():
     """Figs. 10 to 12 under ``paper``: one sweep, 3v3 at 1.0, POLICY3 and POLICY1 with MATD3 and
     DAO-MATD3, 10,000 episodes, batch 1024, lr 1e-3, gamma 0.95, replay 1e5, epsilon 100."""
