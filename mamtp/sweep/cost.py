@@ -86,7 +86,7 @@ def _eval_s(cell: Any, episodes_2d: int, episodes_3d: int, sims: Sequence[str]) 
     if "2d" in sims:
         out += episodes_2d * _steps(cell) * EVAL2D_S_PER_STEP_3V3 * (n / 3) ** 0.7
     if "3d" in sims:
-        out += episodes_3d / episodes_per_s(n)  # one process (mamtp bench mujoco)
+        out += episodes_3d / episodes_per_s(n, cell.task.dt)  # one process (mamtp bench mujoco)
     return out
 
 

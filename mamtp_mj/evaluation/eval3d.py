@@ -44,15 +44,19 @@ EPISODES_PER_S_9V9 = 0.58
 ESTIMATE_ABOVE_S = 20.0  # an evaluation estimated longer than this prints its estimate first
 
 
-def episodes_per_s(n_pursuers: int) -> float:
-    """Modelled 3D episodes per second of one process for teams of ``n_pursuers``."""
+RATES_DT = 0.1  # s, the policy step of the measured rates: a longer step flies more physics
+
+
+def episodes_per_s(n_pursuers: int, dt: float = RATES_DT) -> float:
+    """Modelled 3D episodes per second of one process for teams of ``n_pursuers`` at a policy
+    step of ``dt`` s (the physics of a step grows with it: 2 Hz flies 5 times 10 Hz's)."""
     power = math.log(EPISODES_PER_S_9V9 / EPISODES_PER_S_3V3) / math.log(3.0)
-    return EPISODES_PER_S_3V3 * (n_pursuers / 3) ** power
+    return EPISODES_PER_S_3V3 * (n_pursuers / 3) ** power * RATES_DT / dt
 
 
 def estimate_s(task: TaskConfig, episodes: int, workers: int) -> float:
     """Modelled wall seconds of ``episodes`` 3D episodes of ``task`` on ``workers`` processes."""
-    return episodes / episodes_per_s(task.n_pursuers) / max(1, workers)
+    return episodes / episodes_per_s(task.n_pursuers, task.dt) / max(1, workers)
 
 
 def run_episodes_3d_ids(task: TaskConfig, policy: Policy, ids: Sequence[int], seed: int,

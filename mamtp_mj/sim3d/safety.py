@@ -211,7 +211,7 @@ def _cbf100(task: TaskConfig, every: int = 5, lead: float = 0.12, max_speed: flo
 
 FILTERS: dict[str, Callable[[TaskConfig], SafetyLayer | None]] = {
     "off": _off, "cbf": _cbf, "cbf100": _cbf100}
-DEFAULT = "cbf"
+DEFAULT = "cbf100"  # the filter the measurements favour (docs/safety.md, "Which default")
 
 
 def check_name(name: str) -> str:

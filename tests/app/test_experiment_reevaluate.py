@@ -49,7 +49,10 @@ def sweep_folder(tmp_path_factory) -> Path:
 
 
 def _own(folder: Path):
-    return settings_for(read_sweep(folder)[0], None, read_sweep(folder)[0]["episodes_2d"])
+    """The sweep's own settings: its episode counts and its safety layer (Fig. 12's file pins
+    the one its committed runs were flown with)."""
+    own = read_sweep(folder)[0]
+    return settings_for(own, None, own["episodes_2d"], own["safety"])
 
 
 @pytest.mark.mujoco
@@ -74,7 +77,7 @@ def test_a_reevaluation_with_the_sweeps_settings_reproduces_its_rows_exactly(swe
 @pytest.mark.slow
 def test_a_reevaluation_resumes_and_two_processes_give_the_same_rows(sweep_folder):
     es = settings_for(read_sweep(sweep_folder)[0], 3, None)  # MuJoCo only, 3 episodes
-    assert es.tag() == "3d-3-rtk-cbf" and es.sims == ["3d"]
+    assert es.tag() == "3d-3-rtk-cbf100" and es.sims == ["3d"]
     assert reevaluate(sweep_folder, es, workers=1, progress=False) == 0
     path = target(sweep_folder, es) / "results.jsonl"
     first = latest(read_rows(path))
@@ -96,9 +99,9 @@ def test_the_reevaluated_figure_records_its_settings_and_the_gap(sweep_folder, c
                  "--reevaluate", "--episodes-3d", "2", "--workers", "1"])
     err = capsys.readouterr().err
     assert code == 0 and "evaluations to run; estimated" in err
-    data = json.loads((out / "reevaluations" / "3d-2-rtk-cbf" / "fig12.json").read_text())
+    data = json.loads((out / "reevaluations" / "3d-2-rtk-cbf100" / "fig12.json").read_text())
     assert data["reevaluation"]["settings"] == {"episodes_3d": 2, "episodes_2d": None,
-                                                "sensors": "rtk", "eval_seed": 0, "safety": "cbf"}
+                                                "sensors": "rtk", "eval_seed": 0, "safety": "cbf100"}
     assert data["reevaluation"]["commit"] == data["commit"] or data["reevaluation"]["commit"]
     by = {(s["name"], s["sim"]): s for s in data["series"]}
     assert by["policy3-dao", "3d"]["n_episodes"]["per_seed"][0] == [2, 2]
@@ -106,7 +109,7 @@ def test_the_reevaluated_figure_records_its_settings_and_the_gap(sweep_folder, c
                and g["metric"] == "success_rate")["gap"][0]
     two, three = (by["policy3-dao", s]["success_rate"]["mean"][0] for s in ("2d", "3d"))
     assert gap == pytest.approx(three - two, abs=1e-6)
-    md = (out / "reevaluations" / "3d-2-rtk-cbf" / "fig12.md").read_text()
+    md = (out / "reevaluations" / "3d-2-rtk-cbf100" / "fig12.md").read_text()
     assert "## gap_3d_2d" in md and "## transfer_targets" in md
     # the targets, per series and point, as transfer_targets computes them on its own series
     speeds = data["x"]["values"]  # Fig. 12's x is the relative speed
@@ -135,7 +138,7 @@ def test_the_safety_filter_is_a_setting_of_the_reevaluation_and_names_its_folder
     """Default: the current default filter; ``off`` asked: its own folder and unit settings; a
     bad name is one line naming it."""
     sweep = {"episodes_3d": 20, "sensors": "rtk", "eval_seed": 0, "safety": "off"}
-    assert settings_for(sweep, None, None).safety == "cbf"
+    assert settings_for(sweep, None, None).safety == "cbf100"
     off = settings_for(sweep, 100, None, "off")
     assert off.tag() == "3d-100-rtk-off" and off.unit_settings(sweep)["safety"] == "off"
     with pytest.raises(ValueError, match="safety='nope' is not allowed: one of off, cbf, cbf100"):

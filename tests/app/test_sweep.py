@@ -173,7 +173,7 @@ def test_a_smoke_sweep_writes_rows_fields_and_files_then_a_rerun_trains_nothing(
             assert set(row[key]) == {"2d", "3d"}
             assert row[key]["2d"]["episodes"] == 3 and row[key]["3d"]["episodes"] == 1
             assert row[key]["3d"]["sensors"] == "ideal" and row[key]["2d"]["seed"] == 0
-            assert row[key]["3d"]["safety"] == "cbf"  # the default, named in the 3D row
+            assert row[key]["3d"]["safety"] == "cbf100"  # the default, named in the 3D row
         assert set(row["baselines"]) == {"pursuit", "pn"}
         assert row["baselines"]["pn"]["2d"]["task"]["observe_rates"] is True
         run = out / "runs" / cell / f"seed{seed}"

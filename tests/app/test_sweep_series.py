@@ -207,8 +207,8 @@ def test_every_scripted_baseline_runs_on_the_cells_episodes_with_its_rates(tmp_p
 
 def test_a_sweep_recorded_before_the_safety_key_was_flown_without_the_layer():
     """A sweep.toml without ``safety`` was flown with ``off``: resuming it with the default
-    ``cbf`` is a change; recorded with the key, the same sweep is unchanged."""
+    ``cbf100`` is a change; recorded with the key, the same sweep is unchanged."""
     old = sweep_of().to_dict()
-    assert old["sweep"]["safety"] == "cbf" and changed_cells(old, sweep_of()) == []
+    assert old["sweep"]["safety"] == "cbf100" and changed_cells(old, sweep_of()) == []
     old["sweep"].pop("safety")
-    assert changed_cells(old, sweep_of()) == ["sweep.safety: 'off' -> 'cbf'"]
+    assert changed_cells(old, sweep_of()) == ["sweep.safety: 'off' -> 'cbf100'"]

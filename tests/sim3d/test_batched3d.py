@@ -173,3 +173,6 @@ def test_the_estimate_model_is_the_measured_rates_and_a_power_law_between():
     assert eval3d.episodes_per_s(9) < eval3d.episodes_per_s(6) < eval3d.episodes_per_s(3)
     task = TaskConfig()
     assert eval3d.estimate_s(task, 36, 2) == pytest.approx(36 / eval3d.EPISODES_PER_S_3V3 / 2)
+    # a 0.5 s policy step (the literal scale, 2 Hz) flies five times the physics of 0.1 s
+    slow = TaskConfig(dt=0.5)
+    assert eval3d.estimate_s(slow, 36, 2) == pytest.approx(5 * eval3d.estimate_s(task, 36, 2))
