@@ -38,7 +38,7 @@ from typing import Any
 
 from mamtp.sweep.cost import EVAL2D_S_PER_STEP_3V3, UNIT_OVERHEAD_S, duration
 from mamtp.sweep.records import latest, read_rows, write_rows
-from mamtp_mj.evaluation.eval3d import RATES_DT, episodes_per_s
+from mamtp_mj.evaluation.eval3d import episodes_per_s
 from mamtp_mj.files import write_text_atomic
 from mamtp_mj.sim3d.safety import DEFAULT as DEFAULT_SAFETY
 from mamtp_mj.sim3d.safety import check_name
@@ -149,10 +149,11 @@ def jobs_of(folder: Path, es: EvalSettings) -> list[Job]:
 
 def job_cost_s(job: Job) -> float:
     """Estimated CPU seconds of one job (the sweep's cost model's evaluation rates)."""
-    n = int(job.cell["task"]["n_pursuers"])
-    steps = min(int(job.cell["task"]["max_steps"]), 80 * n)
+    task = job.cell["task"]  # the cell's resolved task: every field present
+    n = int(task["n_pursuers"])
+    steps = min(int(task["max_steps"]), 80 * n)
     s = job.settings
-    one = s["episodes_3d"] / episodes_per_s(n, float(job.cell["task"].get("dt", RATES_DT)))
+    one = s["episodes_3d"] / episodes_per_s(n, float(task["dt"]))  # one process
     if "2d" in s["evaluate"]:
         one += s["episodes_2d"] * steps * EVAL2D_S_PER_STEP_3V3 * (n / 3) ** 0.7
     return UNIT_OVERHEAD_S + one * (len(job.baselines) if job.seed is None else 1)
