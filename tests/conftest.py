@@ -17,6 +17,10 @@ import pytest
 if not os.environ.get("MUJOCO_GL"):  # unset or empty
     os.environ["MUJOCO_GL"] = "egl"
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+# Ray starts its workers at nice 15: beside the other test processes (nice 0, every core busy)
+# they got a thirtieth of a core, and one sweep test took 208 s instead of 28 (two busy loops
+# beside it). The tests' Ray heads and workers inherit this and run at the tests' priority.
+os.environ.setdefault("RAY_worker_niceness", "0")
 
 # A suite started in the background by a non-interactive shell inherits SIGINT ignored, and
 # the trainer leaves an ignored signal ignored (as nohup wants): the tests of Ctrl-C would then

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from mamtp.controllers.tracking import Gains
 
+from mamtp_mj.sim3d.safety_compiled import compiled_cbf
 from mamtp_mj.task import TaskConfig
 
 SafetyFilter = Callable[..., np.ndarray]  # (pos, vel, cmd[, pull]) -> cmd', each [..., n, 2]
@@ -155,10 +156,18 @@ def _project_outside(x: np.ndarray, g: np.ndarray, c: np.ndarray, mask: np.ndarr
     return np.where(feasible[..., None], best, x), feasible
 
 
-def cbf_filter(params: CbfParams) -> SafetyFilter:
+def cbf_filter(params: CbfParams, compiled: bool = True) -> SafetyFilter:
     """The ``cbf`` filter: ``(pos, vel, cmd[, pull]) -> cmd'``, each [..., n, 2] (m, m/s,
     m/s, m/s^2), over any leading batch axes (arenas); an infeasible quad's command is 0 m/s
-    (it brakes), a changed one is scaled down to ``max_speed``."""
+    (it brakes), a changed one is scaled down to ``max_speed``. ``compiled``: the same
+    arithmetic in one C call (``safety_compiled``, bit for bit), where it can be compiled;
+    otherwise, or with False, the numpy functions of this module."""
+    if compiled:
+        fast = compiled_cbf(params.distance, params.brake, params.gamma, params.tau,
+                            params.reach, params.max_speed, _TOL)
+        if fast is not None:
+            return fast
+
     def apply(pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray,
               pull: np.ndarray | None = None) -> np.ndarray:
         g, c, near = half_planes(pos, vel, params, pull)

@@ -108,6 +108,47 @@ def test_batched_arenas_give_each_arenas_own_result_bit_for_bit(arenas):
         assert np.array_equal(batched[b], FILTER(p, v, u))
 
 
+# ---- the compiled filter: the numpy filter's arithmetic, bit for bit ----
+@st.composite
+def crowds(draw):
+    """B arenas of n quads packed within 2 m (most pairs within reach), some coincident."""
+    b, n, seed = draw(st.integers(1, 4)), draw(st.integers(2, 9)), draw(st.integers(0, 2**31))
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-1.0, 1.0, (b, n, 2))
+    if draw(st.booleans()):
+        pos[:, -1] = pos[:, 0]  # two quads at one point
+    vel, cmd, pull = (rng.normal(0.0, 1.5, (b, n, 2)) for _ in range(3))
+    return pos, vel, cmd, pull
+
+
+@given(crowds(), st.sampled_from([PARAMS, safety.CbfParams(tau=0.2, max_speed=1.5),
+                                  safety.CbfParams(distance=0.5, gamma=1.0, max_speed=0.8)]),
+       st.booleans())
+@settings(max_examples=150, deadline=None)
+def test_the_compiled_filter_is_the_numpy_filter_bit_for_bit(crowd, params, with_pull):
+    pos, vel, cmd, pull = crowd
+    args = (pos, vel, cmd, pull) if with_pull else (pos, vel, cmd)
+    fast, slow = safety.cbf_filter(params), safety.cbf_filter(params, compiled=False)
+    assert fast is not slow and fast.__module__.endswith("safety_compiled")
+    got, want = fast(*args), slow(*args)
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    assert np.array_equal(fast(*(a[0] for a in args)), want[0])  # no batch axis
+
+
+def test_the_compiled_filter_changes_what_the_numpy_one_changes_in_a_crowd():
+    """A crowded 9-quad arena: the filter acts (some commands change, one quad brakes), and
+    the compiled filter gives the numpy one's commands."""
+    pos = np.array([[0.0, 0.0], [0.35, 0.0], [0.0, 0.35], [0.36, 0.36], [3.0, 3.0],
+                    [-0.3, 0.1], [0.1, -0.32], [-2.0, 1.0], [0.0, 0.0]])
+    vel = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [-1.0, -1.0], [0.0, 0.0],
+                    [1.0, 0.0], [0.0, 1.0], [0.5, 0.5], [0.0, 0.0]])
+    cmd = vel * 1.5
+    params = safety.CbfParams(max_speed=1.5)
+    want = safety.cbf_filter(params, compiled=False)(pos, vel, cmd)
+    assert np.any(want != cmd) and np.any(np.all(want == 0.0, axis=-1) & np.any(cmd != 0, -1))
+    assert np.array_equal(safety.cbf_filter(params)(pos, vel, cmd), want)
+
+
 def test_a_bad_name_is_one_line_naming_it_and_the_choices():
     with pytest.raises(ValueError, match=r"^safety='cfb' is not allowed: one of off, cbf, cbf100$"):
         SimConfig(safety="cfb")
