@@ -53,6 +53,7 @@ class CommandChain:
         self._turn_lp = np.zeros((num_envs, self.n + self.m))
         self._e_dir = np.zeros((num_envs, self.m))
         self._has_dir = np.zeros(num_envs, dtype=bool)
+        self._held: Setpoints | None = None  # the set-points of a call over some environments
         self.reset()
 
     def reset(self, envs: np.ndarray | None = None) -> None:
@@ -86,17 +87,39 @@ class CommandChain:
         self._step = (head0, delta, delta / dt, v_p.reshape(-1, 2), v_e)
 
     def setpoints(self, frac: float, est_xy: np.ndarray, est_vel_xy: np.ndarray,
-                  evader_yaw: np.ndarray) -> Setpoints:
+                  evader_yaw: np.ndarray, envs: np.ndarray | None = None) -> Setpoints:
         """Set-points at fraction ``frac`` of the step, from the estimated positions and
         velocities [N, 2] and the evaders' estimated yaw [m] (they hold it); over B
-        environments [B x N, 2] and [B x m], environment after environment."""
+        environments [B x N, 2] and [B x m], environment after environment. ``envs``
+        (indices): only these environments' rows are computed (each as in the full call), the
+        others' left as the last such call left them."""
+        if envs is None:
+            return self._setpoints(frac, est_xy, est_vel_xy, evader_yaw, slice(None))
+        n_all, b = self.n + self.m, self.num_envs
+        quads = (envs[:, None] * n_all + np.arange(n_all)).reshape(-1)
+        sp = self._setpoints(frac, est_xy[quads], est_vel_xy[quads],
+                             np.reshape(evader_yaw, (b, self.m))[envs], envs)
+        if self._held is None:
+            self._held = Setpoints(np.zeros((b * n_all, 2)), np.zeros(b * n_all),
+                                   np.zeros(b * n_all), np.zeros((b * n_all, 2)))
+        for full, part in zip(self._held, sp):
+            full[quads] = part
+        return self._held
+
+    def _setpoints(self, frac: float, est_xy: np.ndarray, est_vel_xy: np.ndarray,
+                   evader_yaw: np.ndarray, envs: slice | np.ndarray) -> Setpoints:
+        """:meth:`setpoints` of the environments ``envs`` (a slice of all, or indices), the
+        estimates already theirs."""
         assert self._step is not None, "begin_step() first"
         head0, delta, rate, v_p, v_e = self._step
-        b, n = self.num_envs, self.n
+        if not isinstance(envs, slice):
+            pursuers = (envs[:, None] * self.n + np.arange(self.n)).reshape(-1)
+            head0, delta, rate, v_p = head0[pursuers], delta[pursuers], rate[pursuers], v_p[pursuers]
+        v_e, turn = v_e[envs], self._turn_lp[envs].reshape(-1)
+        b, n = len(v_e), self.n
         vel_sp, yaw_sp, yaw_rate = turned_setpoints(head0, delta, rate, v_p, frac, self.task.dt)
         wanted = np.concatenate([vel_sp.reshape(b, n, 2), v_e], axis=1).reshape(-1, 2)
         vel = self.brake_at_border(est_xy, est_vel_xy, wanted)
-        turn = self._turn_lp.reshape(-1)
         acc_ff = np.empty((b * (n + self.m), 2))
         acc_ff[:, 0] = -turn * vel[:, 1]
         acc_ff[:, 1] = turn * vel[:, 0]

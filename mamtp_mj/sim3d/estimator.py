@@ -143,6 +143,9 @@ class Estimator:
         self._rot = np.tile(np.eye(3), (n_quads, 1, 1))
         self._qvec = np.zeros((n_quads, 4, 3))
         self._out: np.ndarray | None = None
+        self._only: np.ndarray | None = None  # rows of the output kept fresh (see only_envs)
+        self._only_out = np.zeros((n_quads, 13))
+        self._only_yaw = np.zeros(n_quads)
         self.reset(z3, self.quat, z3)
 
     def _rows(self, envs: np.ndarray) -> np.ndarray:
@@ -212,13 +215,28 @@ class Estimator:
         since the last step (an output predictor, as in PX4 EKF2); the rate is the last gyro
         sample less the estimated bias. Computed once per tick; do not modify it."""
         if self._out is None:
-            self._out = self._output()
+            if self._only is None:
+                self._out = self._output()
+            else:  # only these rows: the others keep what they held
+                self._only_out[self._only] = self._output(self._only)
+                self._out = self._only_out
         return self._out
 
     @property
     def yaw(self) -> np.ndarray:
         """Estimated heading [N] at the last IMU tick, rad in (-pi, pi]."""
-        return quat_yaw(self.state[:, 3:7])
+        if self._only is None:
+            return quat_yaw(self.state[:, 3:7])
+        self._only_yaw[self._only] = quat_yaw(self.state[self._only, 3:7])
+        return self._only_yaw
+
+    def only_envs(self, envs: np.ndarray | None) -> None:
+        """From now on ``state`` and ``yaw`` are computed for the quads of the environments
+        ``envs`` (indices) only, the other rows holding stale values, until called with None
+        (then every row again). Each row is what the full output gives it, bit for bit: the
+        batched step reads no more of the arenas that have ended."""
+        self._only = None if envs is None else self._rows(np.asarray(envs, dtype=np.int64))
+        self._out = None
 
     @property
     def gyro_bias(self) -> np.ndarray:
@@ -229,32 +247,35 @@ class Estimator:
         """A per-environment array [B] repeated over each environment's quads [N]."""
         return x if self.per_env == 1 else np.repeat(x, self.per_env)
 
-    def _output(self) -> np.ndarray:
-        omega = self._last_gyro - self.imu_bias[:, 0:3]
+    def _output(self, rows: Any = slice(None)) -> np.ndarray:
+        """The output of the quads ``rows`` (all by default; each row as in the full one)."""
+        omega = self._last_gyro[rows] - self.imu_bias[rows, 0:3]
+        pos, quat, vel = self.pos[rows], self.quat[rows], self.vel[rows]
         if self._sync:  # one sample count for all: a scalar (the same arithmetic)
             if self._k == 0:
-                return np.concatenate([self.pos, self.quat, self.vel, omega], axis=1)
-            return self._predicted(self._k, omega)
-        raw = np.concatenate([self.pos, self.quat, self.vel, omega], axis=1)
+                return np.concatenate([pos, quat, vel, omega], axis=1)
+            return self._predicted(self._k, omega, rows)
+        raw = np.concatenate([pos, quat, vel, omega], axis=1)
         k_env = self._n_sum
         if not k_env.any():
             return raw
-        out = self._predicted(self._per_quad(np.maximum(k_env, 1))[:, None], omega)
+        out = self._predicted(self._per_quad(np.maximum(k_env, 1))[rows][:, None], omega, rows)
         if not k_env.all():  # environments just reset: no sample since their filter step
-            fresh = self._per_quad(k_env == 0)
+            fresh = self._per_quad(k_env == 0)[rows]
             out[fresh] = raw[fresh]
         return out
 
-    def _predicted(self, k: Any, omega: np.ndarray) -> np.ndarray:
+    def _predicted(self, k: Any, omega: np.ndarray, rows: Any = slice(None)) -> np.ndarray:
         """The filter state carried forward over the ``k`` IMU samples summed since its last
-        step (an int, or [N, 1] per quad), and the rates ``omega``."""
+        step (an int, or [N, 1] per quad), and the rates ``omega``, of the quads ``rows``."""
         tau = k * self._dt
-        mean = self._imu_sum * (1.0 / k) - self.imu_bias
-        acc = (self._rot @ mean[:, 3:6, None])[:, :, 0] + self._g
-        vel = self.vel + acc * tau
-        pos = self.pos + (self.vel + vel) * (0.5 * tau)
+        mean = self._imu_sum[rows] * (1.0 / k) - self.imu_bias[rows]
+        acc = (self._rot[rows] @ mean[:, 3:6, None])[:, :, 0] + self._g
+        vel0 = self.vel[rows]
+        vel = vel0 + acc * tau
+        pos = self.pos[rows] + (vel0 + vel) * (0.5 * tau)
         # q * (1, w tau / 2): the small-angle rotation over tau (a few ms), renormalized
-        q = self.quat + (self._qvec @ mean[:, 0:3, None])[:, :, 0] * (0.5 * tau)
+        q = self.quat[rows] + (self._qvec[rows] @ mean[:, 0:3, None])[:, :, 0] * (0.5 * tau)
         q /= np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
         return np.concatenate([pos, q, vel, omega], axis=1)
 
@@ -666,6 +687,11 @@ class Navigator:
     def yaw(self) -> np.ndarray:
         """Estimated heading [N], rad."""
         return self.estimator.yaw
+
+    def only_envs(self, envs: np.ndarray | None) -> None:
+        """``state`` and ``yaw`` of these environments only, until None
+        (:meth:`Estimator.only_envs`)."""
+        self.estimator.only_envs(envs)
 
 
 def truth_of(state: TrueState) -> np.ndarray:

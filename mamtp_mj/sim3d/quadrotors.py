@@ -166,6 +166,7 @@ class Quadrotors:
         self._tick_vals = np.zeros((0, 2))
         self._tick_path: np.ndarray | None = None
         self._tick_counted = np.zeros(nb, dtype=bool)  # this step already counted as engaged
+        self._live: np.ndarray | None = None  # inside a step: the live arenas, when not all
 
     def _make_evaders_intangible(self) -> None:
         # In the rules a capture (D_cap = 0.35 m) precedes any contact (0.2 m), but inside one
@@ -321,24 +322,28 @@ class Quadrotors:
         crashed = np.zeros(nb, dtype=bool)
         live_idx = [int(b) for b in np.flatnonzero(active)]
         nav_data = self._views if nb > 1 else self.data
-        for k in range(self.physics_per_step):
-            if k % self.sim.control_every == 0:
-                self._control(k, vel_path, live_idx)
-            stepped = live_idx
-            diverged = self._physics_step(live_idx, contact)
-            if len(stepped) == nb:
-                nav.step(nav_data)
-            else:
-                mask = np.zeros(nb, dtype=bool)
-                mask[stepped] = True
-                nav.step(nav_data, mask)
-            if diverged:  # MuJoCo reset the data: stop stepping that arena
-                crashed[diverged] = True
-                live_idx = [b for b in live_idx if b not in diverged]
-                if not live_idx:
-                    break
-            elif self.on_frame is not None:
-                self.on_frame()
+        try:
+            for k in range(self.physics_per_step):
+                if k % self.sim.control_every == 0:
+                    self._control(k, vel_path, live_idx)
+                stepped = live_idx
+                diverged = self._physics_step(live_idx, contact)
+                if len(stepped) == nb:
+                    nav.step(nav_data)
+                else:
+                    mask = np.zeros(nb, dtype=bool)
+                    mask[stepped] = True
+                    nav.step(nav_data, mask)
+                if diverged:  # MuJoCo reset the data: stop stepping that arena
+                    crashed[diverged] = True
+                    live_idx = [b for b in live_idx if b not in diverged]
+                    if not live_idx:
+                        break
+                elif self.on_frame is not None:
+                    self.on_frame()
+        finally:
+            self._live = None
+            nav.only_envs(None)  # outside the physics steps every arena's estimate
         return contact, crashed
 
     def _control(self, k: int, vel_path: np.ndarray, live_idx: list[int]) -> None:
@@ -346,38 +351,54 @@ class Quadrotors:
         physics steps apply them)."""
         nb, n, nav = self.num_envs, self.n, self.navigator
         frac = (k + 0.5 * self.sim.control_every) / self.physics_per_step
+        live = self._live_envs(live_idx)
         est = nav.state
         yaw_e = nav.yaw.reshape(nb, -1)[:, n:]
-        sp = self.commands.setpoints(frac, est[:, :2], est[:, 7:9], yaw_e)
+        sp = self.commands.setpoints(frac, est[:, :2], est[:, 7:9], yaw_e, live)
         if self.tick_safety is not None:
-            vel_path = self._tick_filter(k, sp.vel_xy, vel_path)
+            vel_path = self._tick_filter(k, sp.vel_xy, vel_path, live)
         rows = None  # every quad, or only those of the live arenas (the others stand still)
-        if len(live_idx) < nb:
-            rows = self._quad_rows[live_idx].reshape(-1)
+        if live is not None:
+            rows = self._quad_rows[live].reshape(-1)
         thrust = self.controller.thrusts(est, sp.vel_xy, sp.yaw, sp.yaw_rate, self.task.altitude,
                                          acc_xy_ff=sp.acc_xy_ff, path_vel_xy=vel_path, rows=rows)
         # written to each live arena's MjData just before its physics step (_step_arenas)
         self._ctrl_all[:, self._ctrl_cols] = thrust.reshape(nb, -1)
 
-    def _tick_filter(self, k: int, vel_sp: np.ndarray, vel_path: np.ndarray) -> np.ndarray:
+    def _live_envs(self, live_idx: list[int]) -> np.ndarray | None:
+        """The live arenas as indices, or None when every arena is live; the navigator's
+        estimate is then renewed for them only (:meth:`Navigator.only_envs`)."""
+        if len(live_idx) == self.num_envs:
+            return None
+        if self._live is None or len(self._live) != len(live_idx):
+            self._live = np.asarray(live_idx, dtype=np.int64)
+            self.navigator.only_envs(self._live)
+        return self._live
+
+    def _tick_filter(self, k: int, vel_sp: np.ndarray, vel_path: np.ndarray,
+                     live: np.ndarray | None = None) -> np.ndarray:
         """The tick filter on the pursuers' velocity set-points ``vel_sp`` [B N, 2] (in place)
         every ``tick_every`` physics steps (always at the step's first), from the estimate;
         its commands are held in between. Returns the path velocities [B N, 2]: ``vel_path``,
         or a copy with the filtered quads' set-points in place, so that their references move
-        with them (``vel_path`` is the same for every tick of a step)."""
+        with them (``vel_path`` is the same for every tick of a step). ``live``: the arenas
+        to filter (indices; default all), the others' quads unchanged."""
         if k % self.tick_every == 0:
             nb, n = self.num_envs, self.n
-            want = vel_sp.reshape(nb, -1, 2)[:, :n]
-            est = self.navigator.state.reshape(nb, -1, self.navigator.state.shape[-1])[:, :n]
+            envs = slice(None) if live is None else live
+            want = vel_sp.reshape(nb, -1, 2)[envs, :n]
+            est = self.navigator.state.reshape(nb, -1, self.navigator.state.shape[-1])[envs, :n]
             pos, vel = self._predicted(est)
-            safe = self.tick_safety(pos, vel, want, self._reference_pull(est[..., :2], want))
-            self._tick_on = np.any(safe != want, axis=-1)
+            pull = self._reference_pull(est[..., :2], want, envs)
+            safe = self.tick_safety(pos, vel, want, pull)
+            self._tick_on = np.zeros((nb, n), dtype=bool)
+            self._tick_on[envs] = np.any(safe != want, axis=-1)
             engaged = self._tick_on.any(axis=1)
             self.safety_steps += engaged & ~self._tick_counted
             self._tick_counted |= engaged
             arena, quad = np.nonzero(self._tick_on)
             self._tick_rows = arena * self.scene.n_quads + quad
-            self._tick_vals = safe[arena, quad]
+            self._tick_vals = safe[np.nonzero(self._tick_on[envs])]
             self._tick_path = None
             if len(self._tick_rows):
                 self._tick_path = vel_path.copy()
@@ -401,15 +422,17 @@ class Quadrotors:
             self._gravity / up)[..., None]
         return pos + vel * lead + 0.5 * acc * lead**2, vel + acc * lead
 
-    def _reference_pull(self, pos: np.ndarray, vel_sp: np.ndarray) -> np.ndarray:
+    def _reference_pull(self, pos: np.ndarray, vel_sp: np.ndarray,
+                        envs: slice | np.ndarray = slice(None)) -> np.ndarray:
         """The controller's acceleration toward its reference [B, n, 2] (m/s^2) for pursuers
         at ``pos`` with set-points ``vel_sp`` [B, n, 2] (as the control law computes it: the
-        reference error clipped to ``max_ref_error``, softer along the set-point)."""
+        reference error clipped to ``max_ref_error``, softer along the set-point); of the
+        arenas ``envs`` (default all)."""
         g, nb, n = self.controller.gains, self.num_envs, self.n
         ref = self.controller.reference
         if ref is None:
             return np.zeros_like(pos)
-        err = ref.reshape(nb, -1, 2)[:, :n] - pos
+        err = ref.reshape(nb, -1, 2)[envs, :n] - pos
         norm = np.linalg.norm(err, axis=-1, keepdims=True)
         err = err * np.minimum(1.0, g.max_ref_error / np.maximum(norm, 1e-9))
         speed = np.linalg.norm(vel_sp, axis=-1, keepdims=True)

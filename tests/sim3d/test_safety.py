@@ -382,3 +382,28 @@ def test_cbf100_over_batched_arenas_flies_each_arena_alone():
             np.testing.assert_allclose(both.true_states()[b], env.true_states()[0], atol=1e-9)
         engaged += int(both.quads._tick_on.any())
     assert engaged > 0  # the tick filter acted
+
+
+def test_an_arena_that_ends_changes_nothing_for_the_arenas_still_flying():
+    """Three crowded 9v9 arenas with ``cbf100``; arena 1 ends after three steps. From then on
+    the set-points, the estimate and the tick filter are computed for the live arenas only
+    (``Navigator.only_envs``): arenas 0 and 2 fly bit for bit as beside a live arena 1."""
+    task = TaskConfig(n_pursuers=9, n_evaders=9, max_steps=12, apf=False)
+    acts = np.random.default_rng(4).uniform(-1, 1, (10, 3, 9))
+    sim = SimConfig(safety="cbf100")
+    runs = [Pursuit3D(task, seed=[5, 6, 7], sim=sim, num_envs=3) for _ in range(2)]
+    for env in runs:
+        env.reset()
+    engaged = 0
+    for t in range(10):
+        if t == 3:
+            runs[1].active[1] = False  # as an episode that ended
+        for env in runs:
+            env.step(acts[t])
+        full, ended = (env.true_states()[[0, 2]] for env in runs)
+        assert np.array_equal(full, ended)
+        assert np.array_equal(runs[0].navigator.state.reshape(3, 18, 13)[[0, 2]],
+                              runs[1].navigator.state.reshape(3, 18, 13)[[0, 2]])
+        assert np.array_equal(runs[0].quads.safety_steps[[0, 2]], runs[1].quads.safety_steps[[0, 2]])
+        engaged += int(t > 3 and runs[1].quads._tick_on[[0, 2]].any())
+    assert engaged > 0 and not runs[1].active[1]  # the filter acted after the end
