@@ -102,7 +102,7 @@ class CommandChain:
         if self._held is None:
             self._held = Setpoints(np.zeros((b * n_all, 2)), np.zeros(b * n_all),
                                    np.zeros(b * n_all), np.zeros((b * n_all, 2)))
-        for full, part in zip(self._held, sp):
+        for full, part in zip(self._held, sp, strict=True):
             full[quads] = part
         return self._held
 
