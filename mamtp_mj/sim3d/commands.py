@@ -18,6 +18,7 @@ import numpy as np
 from mamtp.controllers.tracking import heading_change, turned_setpoints
 
 from mamtp_mj.rules.motion import wrap_angle
+from mamtp_mj.sim3d.commands_compiled import compiled_brake
 from mamtp_mj.task import TaskConfig
 
 
@@ -54,6 +55,8 @@ class CommandChain:
         self._e_dir = np.zeros((num_envs, self.m))
         self._has_dir = np.zeros(num_envs, dtype=bool)
         self._held: Setpoints | None = None  # the set-points of a call over some environments
+        self._brake = compiled_brake(task.arena_radius - task.body_radius, border_lag,
+                                     border_brake)
         self.reset()
 
     def reset(self, envs: np.ndarray | None = None) -> None:
@@ -119,7 +122,8 @@ class CommandChain:
         b, n = len(v_e), self.n
         vel_sp, yaw_sp, yaw_rate = turned_setpoints(head0, delta, rate, v_p, frac, self.task.dt)
         wanted = np.concatenate([vel_sp.reshape(b, n, 2), v_e], axis=1).reshape(-1, 2)
-        vel = self.brake_at_border(est_xy, est_vel_xy, wanted)
+        brake = self.brake_at_border if self._brake is None else self._brake
+        vel = brake(est_xy, est_vel_xy, wanted)
         acc_ff = np.empty((b * (n + self.m), 2))
         acc_ff[:, 0] = -turn * vel[:, 1]
         acc_ff[:, 1] = turn * vel[:, 0]
@@ -130,7 +134,8 @@ class CommandChain:
     def brake_at_border(self, xy: np.ndarray, vel_now: np.ndarray, vel: np.ndarray) -> np.ndarray:
         """Velocity set-points [N, 2] whose outward radial part is at most sqrt(2 a d), d the
         distance to the usable border less what the quad covers in ``border_lag`` s at its
-        present outward speed, a = ``border_brake``: the quad brakes in time not to fly out."""
+        present outward speed, a = ``border_brake``: the quad brakes in time not to fly out.
+        (The chain calls its compiled twin, ``commands_compiled``, the same bit for bit.)"""
         limit = self.task.arena_radius - self.task.body_radius
         r = np.linalg.norm(xy, axis=1)
         out = xy / np.maximum(r, 1e-9)[:, None]
