@@ -24,10 +24,13 @@ residual gyro-z bias. With ``ideal`` sensors the estimate is the true state (pas
 from __future__ import annotations
 
 import contextlib
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from mamtp_mj.sim3d.predictor_compiled import compiled_predictor
 from mamtp_mj.sim3d.sensors import (
     DEG,
     MUJOCO_GRAVITY,
@@ -63,6 +66,51 @@ _I15 = np.arange(15)
 _QVEC = np.stack([quat_mul(np.eye(4), np.tile(e, (4, 1))) for e in np.eye(4)[1:]], axis=2).reshape(
     4, 12
 )
+
+
+def predicted_numpy(k: Any, dt: float, rows: Any, imu_sum: np.ndarray, imu_bias: np.ndarray,
+                    rot: np.ndarray, qvec: np.ndarray, g: np.ndarray, pos: np.ndarray,
+                    vel: np.ndarray, quat: np.ndarray, last_gyro: np.ndarray) -> np.ndarray:
+    """The output predictor of :class:`Estimator` in numpy: the filter state (``pos``, ``vel``,
+    ``quat``) of the quads ``rows`` carried forward over the ``k`` IMU samples (an int, or an
+    int array [N] per quad) summed in ``imu_sum`` since its last step, with the step's rotation
+    ``rot`` and quaternion product ``qvec``; [rows, 13] with the rates ``last_gyro`` less bias."""
+    kk = k if isinstance(k, int) else k[rows][:, None]
+    tau = kk * dt
+    mean = imu_sum[rows] * (1.0 / kk) - imu_bias[rows]
+    acc = (rot[rows] @ mean[:, 3:6, None])[:, :, 0] + g
+    vel0 = vel[rows]
+    v = vel0 + acc * tau
+    p = pos[rows] + (vel0 + v) * (0.5 * tau)
+    # q * (1, w tau / 2): the small-angle rotation over tau (a few ms), renormalized
+    q = quat[rows] + (qvec[rows] @ mean[:, 0:3, None])[:, :, 0] * (0.5 * tau)
+    q /= np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
+    omega = last_gyro[rows] - imu_bias[rows, 0:3]
+    return np.concatenate([p, q, v, omega], axis=1)
+
+
+def _agrees_with_numpy(predict: Callable[..., np.ndarray], n: int = 64) -> bool:
+    """Whether ``predict`` gives :func:`predicted_numpy` bit for bit on random states (every
+    form of ``k`` and ``rows``)."""
+    rng = np.random.default_rng(0)
+    quat = rng.normal(size=(n, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    arrays = (rng.normal(size=(n, 6)) * 3, rng.normal(size=(n, 6)) * 0.1, quat_to_mat(quat),
+              (quat @ _QVEC).reshape(-1, 4, 3), np.array([0.0, 0.0, -9.81]),
+              rng.normal(size=(n, 3)) * 3, rng.normal(size=(n, 3)), quat, rng.normal(size=(n, 3)))
+    rows = rng.permutation(n)[: n // 2].astype(np.int64)
+    for k in (3, rng.integers(1, 6, n)):
+        for sel, idx in ((slice(None), None), (rows, rows)):
+            if not np.array_equal(predict(k, 0.002, idx, arrays),
+                                  predicted_numpy(k, 0.002, sel, *arrays)):
+                return False
+    return True
+
+
+@functools.cache
+def _fast_predictor() -> Callable[..., np.ndarray] | None:
+    """The compiled predictor, checked once per process (None: numpy predicts)."""
+    return compiled_predictor(_agrees_with_numpy)
 
 
 class Estimator:
@@ -259,7 +307,7 @@ class Estimator:
         k_env = self._n_sum
         if not k_env.any():
             return raw
-        out = self._predicted(self._per_quad(np.maximum(k_env, 1))[rows][:, None], omega, rows)
+        out = self._predicted(self._per_quad(np.maximum(k_env, 1)), omega, rows)
         if not k_env.all():  # environments just reset: no sample since their filter step
             fresh = self._per_quad(k_env == 0)[rows]
             out[fresh] = raw[fresh]
@@ -267,17 +315,16 @@ class Estimator:
 
     def _predicted(self, k: Any, omega: np.ndarray, rows: Any = slice(None)) -> np.ndarray:
         """The filter state carried forward over the ``k`` IMU samples summed since its last
-        step (an int, or [N, 1] per quad), and the rates ``omega``, of the quads ``rows``."""
-        tau = k * self._dt
-        mean = self._imu_sum[rows] * (1.0 / k) - self.imu_bias[rows]
-        acc = (self._rot[rows] @ mean[:, 3:6, None])[:, :, 0] + self._g
-        vel0 = self.vel[rows]
-        vel = vel0 + acc * tau
-        pos = self.pos[rows] + (vel0 + vel) * (0.5 * tau)
-        # q * (1, w tau / 2): the small-angle rotation over tau (a few ms), renormalized
-        q = self.quat[rows] + (self._qvec[rows] @ mean[:, 0:3, None])[:, :, 0] * (0.5 * tau)
-        q /= np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
-        return np.concatenate([pos, q, vel, omega], axis=1)
+        step (an int, or an int array [N] per quad), and the rates ``omega``, of the quads
+        ``rows``: in one C call where it could be built (``predictor_compiled``, bit for bit),
+        else :func:`predicted_numpy`."""
+        arrays = (self._imu_sum, self.imu_bias, self._rot, self._qvec, self._g, self.pos,
+                  self.vel, self.quat, self._last_gyro)
+        fast = _fast_predictor()
+        if fast is None:
+            return predicted_numpy(k, self._dt, rows, *arrays)
+        idx = None if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
+        return fast(k, self._dt, idx, tuple(np.ascontiguousarray(a) for a in arrays))
 
     # ---- filter ----
     def update(self, meas: Measurements) -> bool:

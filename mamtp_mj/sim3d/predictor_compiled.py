@@ -1,0 +1,123 @@
+"""The estimator's output predictor (:meth:`Estimator._predicted`) in one C call over its quads.
+
+The estimate at every IMU tick carries the filter state forward with the IMU samples since the
+last filter step: two small matrix-vector products per quad and a dozen element-wise
+operations, which numpy runs as some twenty array operations per tick. This is the same
+arithmetic bit for bit: the element-wise part operation for operation in numpy's order
+(compiled without fused multiply-adds), the products through the very BLAS function numpy
+calls for them (``cblas_dgemv`` of the OpenBLAS that numpy loaded: numpy's stacked 3 x 3
+products are BLAS's, and no order of plain products gives them in every case), and the
+quaternion's squared norm as numpy's ``einsum`` sums it. The kernel is checked against the
+numpy predictor on random states when it is first built; where it cannot be built, or the check
+fails, :func:`compiled_predictor` returns None and numpy runs.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from mamtp.controllers.tracking import compiled_source
+
+_SOURCE = r"""
+#include <math.h>
+#include <stdint.h>
+
+typedef void (*gemv_t)(int, int, int64_t, int64_t, double, const double*, int64_t,
+                       const double*, int64_t, double, double*, int64_t);
+enum { ROW_MAJOR = 101, NO_TRANS = 111 };
+
+/* out[r] (13 values) for quad q = rows[r] (r < n; rows NULL: q = r): the state carried forward
+   over k[q] samples (k NULL: k_all), as Estimator._predicted computes it. */
+void mamtp_predict(void* gemv_fn, int n, const int64_t* rows, const int64_t* k, int64_t k_all,
+                   double dt, const double* imu_sum, const double* bias, const double* rot,
+                   const double* qvec, const double* g, const double* pos, const double* vel,
+                   const double* quat, const double* last_gyro, double* out) {
+  gemv_t gemv = (gemv_t)gemv_fn;
+  for (int r = 0; r < n; r++) {
+    long q = rows ? (long)rows[r] : r;
+    double kd = (double)(k ? k[q] : k_all);
+    double tau = kd * dt, inv_k = 1.0 / kd, half_tau = 0.5 * tau;
+    double mean[6], acc[3], dq[4];
+    for (int j = 0; j < 6; j++) mean[j] = imu_sum[6 * q + j] * inv_k - bias[6 * q + j];
+    gemv(ROW_MAJOR, NO_TRANS, 3, 3, 1.0, rot + 9 * q, 3, mean + 3, 1, 0.0, acc, 1);
+    gemv(ROW_MAJOR, NO_TRANS, 4, 3, 1.0, qvec + 12 * q, 3, mean, 1, 0.0, dq, 1);
+    double* o = out + 13 * r;
+    for (int j = 0; j < 3; j++) {
+      double a = acc[j] + g[j], v0 = vel[3 * q + j];
+      double v = v0 + a * tau;
+      o[j] = pos[3 * q + j] + (v0 + v) * half_tau;
+      o[7 + j] = v;
+      o[10 + j] = last_gyro[3 * q + j] - bias[6 * q + j];
+    }
+    double qn[4];
+    for (int j = 0; j < 4; j++) qn[j] = quat[4 * q + j] + dq[j] * half_tau;
+    double norm = sqrt((qn[0] * qn[0] + qn[2] * qn[2]) + (qn[1] * qn[1] + qn[3] * qn[3]));
+    for (int j = 0; j < 4; j++) o[3 + j] = qn[j] / norm;
+  }
+}
+"""
+
+_GEMV = "scipy_cblas_dgemv64_"  # numpy's wheels: scipy-openblas, 64-bit integers
+
+
+def _numpy_blas() -> Path | None:
+    """The OpenBLAS library this process's numpy loaded (from the process's memory map), or
+    None (another BLAS, or no map to read)."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return None
+    found = sorted({line.split()[-1] for line in maps.splitlines() if "openblas" in line})
+    return Path(found[0]) if found else None
+
+
+Predictor = Callable[..., np.ndarray]
+
+
+@functools.cache
+def _kernel() -> tuple[ctypes._CFuncPtr, int] | None:
+    """The compiled kernel and numpy's dgemv address, or None."""
+    blas = _numpy_blas()
+    if blas is None:
+        return None
+    try:
+        gemv = ctypes.cast(getattr(ctypes.CDLL(str(blas)), _GEMV), ctypes.c_void_p).value
+    except (OSError, AttributeError):
+        return None
+    lib = compiled_source("mamtp_predict", _SOURCE, ("-O2", "-ffp-contract=off"),
+                          what="the output predictor", fallback="predicting with numpy")
+    if lib is None:
+        return None
+    fn = ctypes.CDLL(str(lib)).mamtp_predict
+    fn.restype = None
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
+                   ctypes.c_int64, ctypes.c_double, *[ctypes.c_void_p] * 10]
+    return fn, gemv
+
+
+def compiled_predictor(check: Callable[[Predictor], bool]) -> Predictor | None:
+    """``predict(k, dt, rows, arrays) -> out [rows, 13]``, or None where the kernel cannot be
+    built or ``check(predict)`` (a comparison with the numpy predictor) fails. ``k``: an int
+    or an int64 array [N] per quad; ``rows``: quad indices, or None for all; ``arrays``: the
+    estimator's imu_sum, imu_bias, rot, qvec, g, pos, vel, quat, last_gyro (C-contiguous
+    float64)."""
+    kernel = _kernel()
+    if kernel is None:
+        return None
+    fn, gemv = kernel
+
+    def predict(k: int | np.ndarray, dt: float, rows: np.ndarray | None,
+                arrays: tuple[np.ndarray, ...]) -> np.ndarray:
+        n = arrays[7].shape[0] if rows is None else len(rows)
+        out = np.empty((n, 13))
+        k_arr = None if isinstance(k, int) else np.ascontiguousarray(k, dtype=np.int64)
+        fn(gemv, n, None if rows is None else rows.ctypes.data,
+           None if k_arr is None else k_arr.ctypes.data, k if k_arr is None else 0, dt,
+           *(a.ctypes.data for a in arrays), out.ctypes.data)
+        return out
+
+    return predict if check(predict) else None
