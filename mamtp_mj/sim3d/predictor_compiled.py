@@ -5,7 +5,7 @@ last filter step: two small matrix-vector products per quad and a dozen element-
 operations, which numpy runs as some twenty array operations per tick. This is the same
 arithmetic bit for bit: the element-wise part operation for operation in numpy's order
 (compiled without fused multiply-adds), the products through the very BLAS function numpy
-calls for them (``cblas_dgemv`` of the OpenBLAS that numpy loaded: numpy's stacked 3 x 3
+calls for them (``cblas_dgemv`` of the OpenBLAS bundled with numpy: numpy's stacked 3 x 3
 products are BLAS's, and no order of plain products gives them in every case), and the
 quaternion's squared norm as numpy's ``einsum`` sums it. The kernel is checked against the
 numpy predictor on random states when it is first built; where it cannot be built, or the check
@@ -65,14 +65,12 @@ _GEMV = "scipy_cblas_dgemv64_"  # numpy's wheels: scipy-openblas, 64-bit integer
 
 
 def _numpy_blas() -> Path | None:
-    """The OpenBLAS library this process's numpy loaded (from the process's memory map), or
-    None (another BLAS, or no map to read)."""
-    try:
-        maps = Path("/proc/self/maps").read_text()
-    except OSError:
-        return None
-    found = sorted({line.split()[-1] for line in maps.splitlines() if "openblas" in line})
-    return Path(found[0]) if found else None
+    """The OpenBLAS library bundled with numpy (its wheels put it beside the package, in
+    ``numpy.libs`` or ``numpy/.libs``), or None (numpy built against another BLAS)."""
+    here = Path(np.__file__).resolve().parent
+    found = sorted(p for folder in (here.parent / "numpy.libs", here / ".libs")
+                   for p in folder.glob("*openblas*") if p.is_file())
+    return found[0] if found else None
 
 
 Predictor = Callable[..., np.ndarray]

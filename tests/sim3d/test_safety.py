@@ -257,10 +257,26 @@ def test_the_filter_on_two_or_three_quads_is_each_quads_projection(fleet):
             assert np.array_equal(out[i], cmd[i])
             continue
         ok, ref = _oracle(cmd[i], g[i][rows], c[i][rows])
-        if ok:
-            np.testing.assert_allclose(out[i], ref, atol=1e-4)
-        else:
+        if not ok:
             assert np.array_equal(out[i], [0.0, 0.0])
+            continue
+        scale = max(1.0, float(np.abs(out[i]).max()))  # a thin wedge puts the point far out
+        assert np.all(g[i][rows] @ out[i] - c[i][rows] <= 1e-9 * scale)
+        if np.all(g[i][rows] @ ref - c[i][rows] <= 1e-7 * scale):  # SLSQP converged
+            assert np.sum((out[i] - cmd[i]) ** 2) <= np.sum((ref - cmd[i]) ** 2) * (1 + 1e-9) + 1e-9
+            np.testing.assert_allclose(out[i], ref, atol=1e-4 * scale)
+
+
+def test_a_thin_wedge_far_out_is_projected_onto_its_corner():
+    """Two nearly parallel half-planes of quad 0 (a pair 0.11 m apart, closing): the feasible
+    set is a thin wedge whose tip lies 3.6e7 m/s out; the filter returns its corner exactly
+    (both constraints tight), where SLSQP stops short of feasibility."""
+    pos = np.array([[0.0, 0.0], [5.96046448e-08, -1.09375e-01], [0.0, 1.0]])
+    vel = np.array([[0.0, 0.0], [0.8125, 1.0], [0.0, 0.0]])
+    g, c, near = safety.half_planes(pos, vel, PARAMS)
+    out = FILTER(pos, vel, np.zeros((3, 2)))
+    slack = g[0][near[0]] @ out[0] - c[0][near[0]]
+    assert out[0, 0] < -3e7 and np.all(np.abs(slack) <= 1e-9 * abs(out[0, 0]))
 
 
 @pytest.mark.parametrize("name", ["off", "cbf", "cbf100"])
