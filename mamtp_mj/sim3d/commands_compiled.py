@@ -12,13 +12,10 @@ import ctypes
 from collections.abc import Callable
 
 import numpy as np
-from mamtp.controllers.tracking import compiled_source
+
+from mamtp_mj.sim3d.exact_kernel import exact_kernel
 
 _SOURCE = r"""
-#include <math.h>
-
-static double np_max(double a, double b) { return (a >= b || a != a) ? a : b; }
-
 /* rows q < n of xy, vel_now, vel [n, 2] -> out [n, 2]; prm: limit, lag, brake */
 void mamtp_brake(int n, const double* xy, const double* vel_now, const double* vel,
                  const double* prm, double* out) {
@@ -44,13 +41,10 @@ def compiled_brake(limit: float, lag: float, brake: float
     """``(xy, vel_now, vel) -> vel'`` [N, 2] (m, m/s) of :meth:`CommandChain.brake_at_border`
     for the usable radius ``limit`` (m), ``lag`` (s) and ``brake`` (m/s^2); None where it
     cannot be compiled (a warning says why)."""
-    lib = compiled_source("mamtp_brake", _SOURCE, ("-O2", "-ffp-contract=off"),
-                          what="the border braking", fallback="braking with numpy")
-    if lib is None:
+    fn = exact_kernel("mamtp_brake", _SOURCE, [ctypes.c_int, *[ctypes.c_void_p] * 5], None,
+                      "the border braking", "braking with numpy")
+    if fn is None:
         return None
-    fn = ctypes.CDLL(str(lib)).mamtp_brake
-    fn.restype = None
-    fn.argtypes = [ctypes.c_int, *[ctypes.c_void_p] * 5]
     prm = np.array([limit, lag, brake], dtype=np.float64)
 
     def brake_at_border(xy: np.ndarray, vel_now: np.ndarray, vel: np.ndarray) -> np.ndarray:

@@ -20,12 +20,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from mamtp.controllers.tracking import compiled_source
+
+from mamtp_mj.sim3d.exact_kernel import exact_kernel
 
 _SOURCE = r"""
-#include <math.h>
-#include <stdint.h>
-
 typedef void (*gemv_t)(int, int, int64_t, int64_t, double, const double*, int64_t,
                        const double*, int64_t, double, double*, int64_t);
 enum { ROW_MAJOR = 101, NO_TRANS = 111 };
@@ -86,14 +84,12 @@ def _kernel() -> tuple[ctypes._CFuncPtr, int] | None:
         gemv = ctypes.cast(getattr(ctypes.CDLL(str(blas)), _GEMV), ctypes.c_void_p).value
     except (OSError, AttributeError):
         return None
-    lib = compiled_source("mamtp_predict", _SOURCE, ("-O2", "-ffp-contract=off"),
-                          what="the output predictor", fallback="predicting with numpy")
-    if lib is None:
+    fn = exact_kernel("mamtp_predict", _SOURCE,
+                      [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
+                       ctypes.c_int64, ctypes.c_double, *[ctypes.c_void_p] * 10], None,
+                      "the output predictor", "predicting with numpy")
+    if fn is None:
         return None
-    fn = ctypes.CDLL(str(lib)).mamtp_predict
-    fn.restype = None
-    fn.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
-                   ctypes.c_int64, ctypes.c_double, *[ctypes.c_void_p] * 10]
     return fn, gemv
 
 

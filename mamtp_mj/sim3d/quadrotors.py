@@ -166,7 +166,6 @@ class Quadrotors:
         self._tick_vals = np.zeros((0, 2))
         self._tick_path: np.ndarray | None = None
         self._tick_counted = np.zeros(nb, dtype=bool)  # this step already counted as engaged
-        self._live: np.ndarray | None = None  # inside a step: the live arenas, when not all
 
     def _make_evaders_intangible(self) -> None:
         # In the rules a capture (D_cap = 0.35 m) precedes any contact (0.2 m), but inside one
@@ -322,10 +321,11 @@ class Quadrotors:
         crashed = np.zeros(nb, dtype=bool)
         live_idx = [int(b) for b in np.flatnonzero(active)]
         nav_data = self._views if nb > 1 else self.data
+        live = self._only_live(live_idx)
         try:
             for k in range(self.physics_per_step):
                 if k % self.sim.control_every == 0:
-                    self._control(k, vel_path, live_idx)
+                    self._control(k, vel_path, live)
                 stepped = live_idx
                 diverged = self._physics_step(live_idx, contact)
                 if len(stepped) == nb:
@@ -339,19 +339,18 @@ class Quadrotors:
                     live_idx = [b for b in live_idx if b not in diverged]
                     if not live_idx:
                         break
+                    live = self._only_live(live_idx)
                 elif self.on_frame is not None:
                     self.on_frame()
         finally:
-            self._live = None
             nav.only_envs(None)  # outside the physics steps every arena's estimate
         return contact, crashed
 
-    def _control(self, k: int, vel_path: np.ndarray, live_idx: list[int]) -> None:
-        """The controller's thrusts at physics step ``k`` (for the live arenas: their next
-        physics steps apply them)."""
+    def _control(self, k: int, vel_path: np.ndarray, live: np.ndarray | None) -> None:
+        """The controller's thrusts at physics step ``k`` for the ``live`` arenas (indices;
+        None: all), which their next physics steps apply."""
         nb, n, nav = self.num_envs, self.n, self.navigator
         frac = (k + 0.5 * self.sim.control_every) / self.physics_per_step
-        live = self._live_envs(live_idx)
         est = nav.state
         yaw_e = nav.yaw.reshape(nb, -1)[:, n:]
         sp = self.commands.setpoints(frac, est[:, :2], est[:, 7:9], yaw_e, live)
@@ -365,15 +364,12 @@ class Quadrotors:
         # written to each live arena's MjData just before its physics step (_step_arenas)
         self._ctrl_all[:, self._ctrl_cols] = thrust.reshape(nb, -1)
 
-    def _live_envs(self, live_idx: list[int]) -> np.ndarray | None:
+    def _only_live(self, live_idx: list[int]) -> np.ndarray | None:
         """The live arenas as indices, or None when every arena is live; the navigator's
-        estimate is then renewed for them only (:meth:`Navigator.only_envs`)."""
-        if len(live_idx) == self.num_envs:
-            return None
-        if self._live is None or len(self._live) != len(live_idx):
-            self._live = np.asarray(live_idx, dtype=np.int64)
-            self.navigator.only_envs(self._live)
-        return self._live
+        estimate is renewed for them only from now on (:meth:`Navigator.only_envs`)."""
+        live = None if len(live_idx) == self.num_envs else np.asarray(live_idx, dtype=np.int64)
+        self.navigator.only_envs(live)
+        return live
 
     def _tick_filter(self, k: int, vel_sp: np.ndarray, vel_path: np.ndarray,
                      live: np.ndarray | None = None) -> np.ndarray:

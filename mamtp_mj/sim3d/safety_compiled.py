@@ -5,8 +5,8 @@ per call; at 100 Hz over 9 pursuers and 32 arenas that cost a tenth of a batched
 most of it the operations' own overhead. This is the same arithmetic, operation for operation
 and in the same order (compiled without contraction into fused multiply-adds), so its output
 is the numpy filter's bit for bit (tested on random and crowded fleets). It is compiled at
-first use like the controller (:func:`mamtp.controllers.tracking.compiled_source`); where it
-cannot be, :func:`compiled_cbf` returns None and the numpy filter runs.
+first use (:mod:`mamtp_mj.sim3d.exact_kernel`); where it cannot be, :func:`compiled_cbf`
+returns None and the numpy filter runs.
 """
 
 from __future__ import annotations
@@ -16,16 +16,10 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from mamtp.controllers.tracking import compiled_source
+
+from mamtp_mj.sim3d.exact_kernel import exact_kernel
 
 _SOURCE = r"""
-#include <math.h>
-#include <stdlib.h>
-
-/* numpy's maximum / minimum (a NaN in a propagates) */
-static double np_max(double a, double b) { return (a >= b || a != a) ? a : b; }
-static double np_min(double a, double b) { return (a <= b || a != a) ? a : b; }
-
 /* prm: distance, brake, gamma, tau, reach, max_speed (inf: none), tol */
 static void half_planes(int n, const double* pos, const double* vel, const double* pull,
                         const double* prm, double* g, double* c, unsigned char* near) {
@@ -156,13 +150,10 @@ def compiled_cbf(distance: float, brake: float, gamma: float, tau: float, reach:
     """The ``cbf`` filter with these parameters (m, m/s^2, 1/s, s, m, m/s, m/s) as one C call:
     ``(pos, vel, cmd[, pull]) -> cmd'``, each [..., n, 2]; None where it cannot be compiled
     (a warning says why)."""
-    lib = compiled_source("mamtp_cbf", _SOURCE, ("-O2", "-ffp-contract=off"),
-                          what="the cbf filter", fallback="filtering with numpy")
-    if lib is None:
+    fn = exact_kernel("mamtp_cbf", _SOURCE, [ctypes.c_int, ctypes.c_int, *[ctypes.c_void_p] * 6],
+                      ctypes.c_int, "the cbf filter", "filtering with numpy")
+    if fn is None:
         return None
-    fn = ctypes.CDLL(str(lib)).mamtp_cbf
-    fn.restype = ctypes.c_int
-    fn.argtypes = [ctypes.c_int, ctypes.c_int, *[ctypes.c_void_p] * 6]
     prm = np.array([distance, brake, gamma, tau, reach, max_speed, tol], dtype=np.float64)
 
     def apply(pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray,
