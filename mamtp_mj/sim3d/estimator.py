@@ -30,8 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from mamtp_mj.sim3d.filter_compiled import FilterKernels, compiled_filter
 from mamtp_mj.sim3d.predictor_compiled import compiled_predictor
 from mamtp_mj.sim3d.sensors import (
+    _QMAT,
+    _QMUL,
     DEG,
     MUJOCO_GRAVITY,
     ArenaViews,
@@ -113,6 +116,14 @@ def _fast_predictor() -> Callable[..., np.ndarray] | None:
     return compiled_predictor(_agrees_with_numpy)
 
 
+@functools.cache
+def _fast_filter() -> FilterKernels | None:
+    """The compiled filter step, checked once per process (None: numpy filters)."""
+    from mamtp_mj.sim3d.filter_check import filter_agrees_with_numpy
+
+    return compiled_filter(_QMAT, _QMUL, _QVEC, filter_agrees_with_numpy)
+
+
 class Estimator:
     """Error-state EKF for N quads; feed it every IMU tick's :class:`Measurements`.
 
@@ -141,6 +152,7 @@ class Estimator:
         cov_every: int = 4,
         gravity: np.ndarray = MUJOCO_GRAVITY,
         num_envs: int = 1,
+        compiled: bool = True,
     ) -> None:
         if not (isinstance(update_every, int) and update_every >= 1):
             raise ValueError(f"update_every={update_every!r}: must be an int >= 1 IMU ticks")
@@ -194,6 +206,8 @@ class Estimator:
         self._only: np.ndarray | None = None  # rows of the output kept fresh (see only_envs)
         self._only_out = np.zeros((n_quads, 13))
         self._only_yaw = np.zeros(n_quads)
+        # the filter step in C where it could be built (filter_compiled, bit for bit)
+        self._fast = _fast_filter() if compiled else None
         self.reset(z3, self.quat, z3)
 
     def _rows(self, envs: np.ndarray) -> np.ndarray:
@@ -351,7 +365,7 @@ class Estimator:
             self._desync()  # from now on the environments' schedules may differ
         envs = self._all if meas.envs is None else np.flatnonzero(meas.envs)
         rows = self._sel(envs)
-        ticks = np.broadcast_to(np.asarray(meas.tick, dtype=np.int64), (self.num_envs,))
+        ticks = self._per_env(meas.tick)
         started = envs[ticks[envs] > 0]  # the sample at tick k closes the interval (t_{k-1}, t_k]
         if len(started):
             srows = self._sel(started)
@@ -359,7 +373,7 @@ class Estimator:
             self._n_sum[started] += 1
         self._last_gyro[rows] = meas.imu[rows, 0:3]
         if meas.rtk is not None:
-            taken_b = np.broadcast_to(np.asarray(meas.rtk_tick, dtype=np.int64), (self.num_envs,))
+            taken_b = self._per_env(meas.rtk_tick)
             k = self.per_env
             for b in envs[taken_b[envs] >= 0]:
                 self._fixes[b].append((meas.rtk[b * k:(b + 1) * k], int(taken_b[b])))
@@ -384,10 +398,14 @@ class Estimator:
                 for b in fixing:
                     self._fixes[b].pop(0)
                 fixing = np.array([b for b in fixing if self._fixes[b]], dtype=np.int64)
-        # once per filter step: R(q) and q * (0, e_x|e_y|e_z) of the output predictor
-        self._rot[drows] = quat_to_mat(self.quat[drows])
-        self._qvec[drows] = (self.quat[drows] @ _QVEC).reshape(-1, 4, 3)
+        self._renew_predictor(drows)
         return True
+
+    def _per_env(self, x: Any) -> np.ndarray:
+        """A tick of every environment (an int, or already an int64 array [B]) as [B]."""
+        if type(x) is np.ndarray and x.dtype == np.int64 and x.shape == (self.num_envs,):
+            return x
+        return np.broadcast_to(np.asarray(x, dtype=np.int64), (self.num_envs,))
 
     def _common(self, x: Any) -> int | None:
         """The one tick of every environment in ``x`` (an int, or [B]), None if they differ."""
@@ -428,29 +446,59 @@ class Estimator:
                     heads = [queue.pop(0) for queue in fixes]
                     fix, taken_f = np.concatenate([h[0] for h in heads]), heads[0][1]
                 self._fuse_all(fix, taken_f, tick)
-        # once per filter step: R(q) and q * (0, e_x|e_y|e_z) of the output predictor
-        self._rot = quat_to_mat(self.quat)
-        self._qvec = (self.quat @ _QVEC).reshape(-1, 4, 3)
+        self._renew_predictor(slice(None))
         return True
+
+    def _renew_predictor(self, rows: Any) -> None:
+        """Once per filter step: R(q) and q * (0, e_x|e_y|e_z) of the output predictor, of the
+        quads ``rows`` (all: a full slice)."""
+        if (fast := self._fast) is not None:
+            fast.outputs(_index(rows), self.quat, self._rot, self._qvec)
+        elif isinstance(rows, slice):
+            self._rot = quat_to_mat(self.quat)
+            self._qvec = (self.quat @ _QVEC).reshape(-1, 4, 3)
+        else:
+            self._rot[rows] = quat_to_mat(self.quat[rows])
+            self._qvec[rows] = (self.quat[rows] @ _QVEC).reshape(-1, 4, 3)
+
+    # ---- the compiled filter step (filter_compiled: the numpy arithmetic bit for bit) ----
+    def _strapdown_compiled(self, fast: FilterKernels, rows: np.ndarray | None,
+                            k: np.ndarray) -> np.ndarray:
+        """The strapdown integration of the quads ``rows`` (None: all) over ``k`` [m] samples;
+        R(q) of the rows before it."""
+        rot, rotation = fast.predict(rows, k, self._dt, self._g, self._imu_sum, self.imu_bias,
+                                     self.pos, self.vel, self.quat, self._cov_wf)
+        fast.rotate(rows, rotation, self.quat, norm_seq=False)
+        return rot
+
+    def _fuse_compiled(self, fast: FilterKernels, rows: np.ndarray | None, age: np.ndarray,
+                       residual: np.ndarray) -> None:
+        """The RTK fusion of the quads ``rows`` (None: all), fixes ``age`` [m] s old."""
+        rotation = fast.fuse(rows, age, self._r_meas, residual, self.cov, self.pos, self.vel,
+                             self._hist_pos, self._hist_vel, self.imu_bias)
+        fast.rotate(rows, rotation, self.quat, norm_seq=True)
 
     # ---- the filter step of every environment on one schedule (_sync) ----
     def _predict_all(self) -> None:
         """:meth:`_predict` of every environment at once, the interval a scalar."""
         k, self._k = self._k, 0
         span = k * self._dt
-        mean = self._imu_sum / k
-        self._imu_sum[:] = 0.0
-        mean -= self.imu_bias
-        w, f = mean[:, 0:3], mean[:, 3:6]
-        rot = quat_to_mat(self.quat)
-        w_x = skew(w)
-        f_comp = f + (0.5 * span) * (w_x @ f[:, :, None])[:, :, 0]
-        acc = (rot @ f_comp[:, :, None])[:, :, 0] + self._g
-        self.pos += self.vel * span + (0.5 * span * span) * acc
-        self.vel += acc * span
-        q = quat_mul(self.quat, rotvec_to_quat(w * span))
-        self.quat = q / np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
-        self._cov_wf += mean * span
+        if (fast := self._fast) is not None:
+            rot = self._strapdown_compiled(fast, None, np.full(self.n, float(k)))
+        else:
+            mean = self._imu_sum / k
+            self._imu_sum[:] = 0.0
+            mean -= self.imu_bias
+            w, f = mean[:, 0:3], mean[:, 3:6]
+            rot = quat_to_mat(self.quat)
+            w_x = skew(w)
+            f_comp = f + (0.5 * span) * (w_x @ f[:, :, None])[:, :, 0]
+            acc = (rot @ f_comp[:, :, None])[:, :, 0] + self._g
+            self.pos += self.vel * span + (0.5 * span * span) * acc
+            self.vel += acc * span
+            q = quat_mul(self.quat, rotvec_to_quat(w * span))
+            self.quat = q / np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
+            self._cov_wf += mean * span
         self._cspan += span
         self._csteps += 1
         if self._csteps >= self.cov_every:
@@ -461,6 +509,11 @@ class Estimator:
         kept while the span stays the same)."""
         span = self._cspan
         if span <= 0.0:
+            return
+        if (fast := self._fast) is not None:
+            fast.propagate(None, np.full(self.n, span), rot, self.quat, self._cov_wf, self.cov,
+                           self._q_density)
+            self._cspan, self._csteps = 0.0, 0
             return
         if rot is None:
             rot = quat_to_mat(self.quat)
@@ -484,6 +537,9 @@ class Estimator:
         predicted = self._hist_pos[slot] + self._hist_vel[slot] * ((tick - h_tick) * dt)
         age = (now - tick) * dt
         try:
+            if (fast := self._fast) is not None:
+                self._fuse_compiled(fast, None, np.full(self.n, age), fix - predicted)
+                return
             dx, self.cov = _kalman_update(self.cov, age, self._r_meas, fix - predicted)
         except np.linalg.LinAlgError:  # only with a broken (non-finite) state: skip the fix
             if self.num_envs > 1:  # of the broken environments only
@@ -504,6 +560,13 @@ class Estimator:
         rows = self._sel(envs)
         k = self._per_quad(self._n_sum)[rows][:, None]
         span = k * self._dt
+        if (fast := self._fast) is not None:
+            k_float = k[:, 0].astype(np.float64)  # a copy (k may be a view of _n_sum)
+            self._n_sum[envs] = 0
+            rot = self._strapdown_compiled(fast, _index(rows), k_float)
+            self._cov_span[envs] += span[:: self.per_env, 0]
+            self._count_cov_step(envs, rot)
+            return
         mean = self._imu_sum[rows] / k
         self._imu_sum[rows] = 0.0
         self._n_sum[envs] = 0
@@ -522,6 +585,11 @@ class Estimator:
         self.quat[rows] = q / np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
         self._cov_wf[rows] += mean * span
         self._cov_span[envs] += span[:: self.per_env, 0]
+        self._count_cov_step(envs, rot)
+
+    def _count_cov_step(self, envs: np.ndarray, rot: np.ndarray) -> None:
+        """One filter step more since the covariance of ``envs`` was propagated: propagate it
+        where they number ``cov_every`` (``rot``: R(q) of the rows before the step)."""
         self._cov_steps[envs] += 1
         full = self._cov_steps[envs] >= self.cov_every
         if full.all():
@@ -542,6 +610,12 @@ class Estimator:
                 return
         rows = self._sel(envs)
         span = self._per_quad(self._cov_span)[rows][:, None, None]
+        if (fast := self._fast) is not None:
+            fast.propagate(_index(rows), span[:, 0, 0].copy(), rot, self.quat, self._cov_wf,
+                           self.cov, self._q_density)
+            self._cov_span[envs] = 0.0
+            self._cov_steps[envs] = 0
+            return
         if rot is None:
             rot = quat_to_mat(self.quat[rows])
         mean = self._cov_wf[rows] / span[:, :, 0]  # mean rate, then mean specific force
@@ -577,6 +651,9 @@ class Estimator:
         lead = self._per_quad((tick - h_tick) * dt)[:, None]
         predicted = self._hist_pos[slot, qrows] + self._hist_vel[slot, qrows] * lead
         age = self._per_quad((now - tick) * dt)[:, None, None]
+        if (fast := self._fast) is not None:
+            self._fuse_compiled(fast, _index(rows), age[:, 0, 0].copy(), fix - predicted)
+            return
         dx, self.cov[rows] = _kalman_update(self.cov[rows], age, self._r_meas, fix - predicted)
         self.pos[rows] += dx[:, 0:3]
         self.vel[rows] += dx[:, 3:6]
@@ -585,6 +662,11 @@ class Estimator:
         q = quat_mul(self.quat[rows], rotvec_to_quat(dx[:, 6:9]))
         self.quat[rows] = q / np.linalg.norm(q, axis=1, keepdims=True)
         self.imu_bias[rows] += dx[:, 9:15]
+
+
+def _index(rows: Any) -> np.ndarray | None:
+    """Quad rows as C-contiguous int64 indices, or None for a full slice (every quad)."""
+    return None if isinstance(rows, slice) else np.ascontiguousarray(rows, dtype=np.int64)
 
 
 def _propagated_cov(fdt: np.ndarray, rot: np.ndarray, mean: np.ndarray, span: Any,

@@ -17,11 +17,10 @@ from __future__ import annotations
 import ctypes
 import functools
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
-from mamtp_mj.sim3d.exact_kernel import exact_kernel
+from mamtp_mj.sim3d.exact_kernel import exact_kernel, numpy_blas_function
 
 _SOURCE = r"""
 typedef void (*gemv_t)(int, int, int64_t, int64_t, double, const double*, int64_t,
@@ -62,27 +61,14 @@ void mamtp_predict(void* gemv_fn, int n, const int64_t* rows, const int64_t* k, 
 _GEMV = "scipy_cblas_dgemv64_"  # numpy's wheels: scipy-openblas, 64-bit integers
 
 
-def _numpy_blas() -> Path | None:
-    """The OpenBLAS library bundled with numpy (its wheels put it beside the package, in
-    ``numpy.libs`` or ``numpy/.libs``), or None (numpy built against another BLAS)."""
-    here = Path(np.__file__).resolve().parent
-    found = sorted(p for folder in (here.parent / "numpy.libs", here / ".libs")
-                   for p in folder.glob("*openblas*") if p.is_file())
-    return found[0] if found else None
-
-
 Predictor = Callable[..., np.ndarray]
 
 
 @functools.cache
 def _kernel() -> tuple[ctypes._CFuncPtr, int] | None:
     """The compiled kernel and numpy's dgemv address, or None."""
-    blas = _numpy_blas()
-    if blas is None:
-        return None
-    try:
-        gemv = ctypes.cast(getattr(ctypes.CDLL(str(blas)), _GEMV), ctypes.c_void_p).value
-    except (OSError, AttributeError):
+    gemv = numpy_blas_function(_GEMV)
+    if gemv is None:
         return None
     fn = exact_kernel("mamtp_predict", _SOURCE,
                       [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
