@@ -18,7 +18,7 @@ import numpy as np
 from mamtp.controllers.tracking import heading_change, turned_setpoints
 
 from mamtp_mj.rules.motion import wrap_angle
-from mamtp_mj.sim3d.commands_compiled import compiled_brake
+from mamtp_mj.sim3d.commands_compiled import SetpointArrays, compiled_brake, compiled_setpoints
 from mamtp_mj.task import TaskConfig
 
 
@@ -55,8 +55,11 @@ class CommandChain:
         self._e_dir = np.zeros((num_envs, self.m))
         self._has_dir = np.zeros(num_envs, dtype=bool)
         self._held: Setpoints | None = None  # the set-points of a call over some environments
-        self._brake = compiled_brake(task.arena_radius - task.body_radius, border_lag,
-                                     border_brake)
+        limit = task.arena_radius - task.body_radius
+        self._brake = compiled_brake(limit, border_lag, border_brake)
+        # the whole of _setpoints in C (commands_compiled), with that braking
+        self._fused = None if self._brake is None else compiled_setpoints(limit, border_lag,
+                                                                          border_brake)
         self.reset()
 
     def reset(self, envs: np.ndarray | None = None) -> None:
@@ -120,6 +123,13 @@ class CommandChain:
             head0, delta, rate, v_p = head0[pursuers], delta[pursuers], rate[pursuers], v_p[pursuers]
         v_e, turn = v_e[envs], self._turn_lp[envs].reshape(-1)
         b, n = len(v_e), self.n
+        if self._fused is not None and isinstance(frac, float):  # one C call, bit for bit
+            f = min(max(frac, 0.0), 1.0)
+            angle = (f - 0.5) * rate * self.task.dt  # the velocity's turn, as turned_setpoints
+            arrays = SetpointArrays(np.cos(angle), np.sin(angle), v_p, head0, delta, rate, v_e,
+                                    turn, np.reshape(evader_yaw, (b, self.m)), est_xy,
+                                    est_vel_xy)
+            return Setpoints(*self._fused(b, n, self.m, f, arrays))
         vel_sp, yaw_sp, yaw_rate = turned_setpoints(head0, delta, rate, v_p, frac, self.task.dt)
         wanted = np.concatenate([vel_sp.reshape(b, n, 2), v_e], axis=1).reshape(-1, 2)
         brake = self.brake_at_border if self._brake is None else self._brake

@@ -292,6 +292,11 @@ class Estimator:
         self._only_yaw[self._only] = quat_yaw(self.state[self._only, 3:7])
         return self._only_yaw
 
+    def yaw_of(self, rows: np.ndarray) -> np.ndarray:
+        """Estimated heading of the quads ``rows`` (indices), rad: ``yaw[rows]`` bit for bit
+        (numpy's ``arctan2`` gives each element alone what it gives it in a longer array)."""
+        return quat_yaw(self.state[rows, 3:7])
+
     def only_envs(self, envs: np.ndarray | None) -> None:
         """From now on ``state`` and ``yaw`` are computed for the quads of the environments
         ``envs`` (indices) only, the other rows holding stale values, until called with None
@@ -311,25 +316,25 @@ class Estimator:
 
     def _output(self, rows: Any = slice(None)) -> np.ndarray:
         """The output of the quads ``rows`` (all by default; each row as in the full one)."""
-        omega = self._last_gyro[rows] - self.imu_bias[rows, 0:3]
-        pos, quat, vel = self.pos[rows], self.quat[rows], self.vel[rows]
         if self._sync:  # one sample count for all: a scalar (the same arithmetic)
-            if self._k == 0:
-                return np.concatenate([pos, quat, vel, omega], axis=1)
-            return self._predicted(self._k, omega, rows)
-        raw = np.concatenate([pos, quat, vel, omega], axis=1)
+            return self._unpredicted(rows) if self._k == 0 else self._predicted(self._k, rows)
         k_env = self._n_sum
         if not k_env.any():
-            return raw
-        out = self._predicted(self._per_quad(np.maximum(k_env, 1)), omega, rows)
+            return self._unpredicted(rows)
+        out = self._predicted(self._per_quad(np.maximum(k_env, 1)), rows)
         if not k_env.all():  # environments just reset: no sample since their filter step
             fresh = self._per_quad(k_env == 0)[rows]
-            out[fresh] = raw[fresh]
+            out[fresh] = self._unpredicted(rows)[fresh]
         return out
 
-    def _predicted(self, k: Any, omega: np.ndarray, rows: Any = slice(None)) -> np.ndarray:
+    def _unpredicted(self, rows: Any) -> np.ndarray:
+        """The filter state of the quads ``rows`` as it is (no sample since its last step)."""
+        omega = self._last_gyro[rows] - self.imu_bias[rows, 0:3]
+        return np.concatenate([self.pos[rows], self.quat[rows], self.vel[rows], omega], axis=1)
+
+    def _predicted(self, k: Any, rows: Any = slice(None)) -> np.ndarray:
         """The filter state carried forward over the ``k`` IMU samples summed since its last
-        step (an int, or an int array [N] per quad), and the rates ``omega``, of the quads
+        step (an int, or an int array [N] per quad), and the rates, of the quads
         ``rows``: in one C call where it could be built (``predictor_compiled``, bit for bit),
         else :func:`predicted_numpy`."""
         arrays = (self._imu_sum, self.imu_bias, self._rot, self._qvec, self._g, self.pos,
@@ -816,6 +821,10 @@ class Navigator:
     def yaw(self) -> np.ndarray:
         """Estimated heading [N], rad."""
         return self.estimator.yaw
+
+    def yaw_of(self, rows: np.ndarray) -> np.ndarray:
+        """Estimated heading of the quads ``rows`` (indices), rad (:meth:`Estimator.yaw_of`)."""
+        return self.estimator.yaw_of(rows)
 
     def only_envs(self, envs: np.ndarray | None) -> None:
         """``state`` and ``yaw`` of these environments only, until None

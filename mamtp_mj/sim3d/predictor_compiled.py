@@ -89,6 +89,16 @@ def compiled_predictor(check: Callable[[Predictor], bool]) -> Predictor | None:
     if kernel is None:
         return None
     fn, gemv = kernel
+    last: list[tuple[tuple[np.ndarray, ...], list[int]]] = [((), [])]
+
+    def addresses(arrays: tuple[np.ndarray, ...]) -> list[int]:
+        """The arrays' data addresses, read again only when they are other arrays (an
+        estimator passes the same ones at every tick: a read costs about a microsecond)."""
+        held, addr = last[0]
+        if len(held) != len(arrays) or any(a is not b for a, b in zip(arrays, held, strict=True)):
+            addr = [a.ctypes.data for a in arrays]
+            last[0] = (arrays, addr)
+        return addr
 
     def predict(k: int | np.ndarray, dt: float, rows: np.ndarray | None,
                 arrays: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -97,7 +107,7 @@ def compiled_predictor(check: Callable[[Predictor], bool]) -> Predictor | None:
         k_arr = None if isinstance(k, int) else np.ascontiguousarray(k, dtype=np.int64)
         fn(gemv, n, None if rows is None else rows.ctypes.data,
            None if k_arr is None else k_arr.ctypes.data, k if k_arr is None else 0, dt,
-           *(a.ctypes.data for a in arrays), out.ctypes.data)
+           *addresses(arrays), out.ctypes.data)
         return out
 
     return predict if check(predict) else None

@@ -150,6 +150,7 @@ class Quadrotors:
         if self._stepper is not None:
             self._views.sensor_rows = self._sensors_all
         self._quad_rows = np.arange(nb * self.scene.n_quads).reshape(nb, -1)
+        self._evader_rows = self._quad_rows[:, self.n:].reshape(-1)
         self.commands = CommandChain(self.task, sim.border_brake, sim.border_lag,
                                      sim.turn_ff_tau, sim.evader_ff_tau, nb)
         layer = make_filter(sim.safety, self.task)  # None: off
@@ -349,10 +350,10 @@ class Quadrotors:
     def _control(self, k: int, vel_path: np.ndarray, live: np.ndarray | None) -> None:
         """The controller's thrusts at physics step ``k`` for the ``live`` arenas (indices;
         None: all), which their next physics steps apply."""
-        nb, n, nav = self.num_envs, self.n, self.navigator
+        nb, nav = self.num_envs, self.navigator
         frac = (k + 0.5 * self.sim.control_every) / self.physics_per_step
         est = nav.state
-        yaw_e = nav.yaw.reshape(nb, -1)[:, n:]
+        yaw_e = nav.yaw_of(self._evader_rows).reshape(nb, -1)  # the evaders hold theirs
         sp = self.commands.setpoints(frac, est[:, :2], est[:, 7:9], yaw_e, live)
         if self.tick_safety is not None:
             vel_path = self._tick_filter(k, sp.vel_xy, vel_path, live)

@@ -19,6 +19,7 @@ on body z at hover); the gyro the angular velocity in the body frame.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -26,6 +27,8 @@ from enum import StrEnum
 from typing import Any
 
 import numpy as np
+
+from mamtp_mj.sim3d.noise_compiled import NoiseBlock, compiled_noise_block
 
 GRAVITY = 9.80665  # m/s^2, standard gravity: converts the data sheets' g to m/s^2
 MUJOCO_GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2, MuJoCo's default gravity (the scene's)
@@ -292,6 +295,12 @@ class SensorTiming:
         return cls(physics_timestep, imu_every, rtk_every, latency_ticks)
 
 
+@functools.cache
+def _noise_block() -> NoiseBlock | None:
+    """The compiled noise block, built once per process (None: numpy computes it)."""
+    return compiled_noise_block()
+
+
 class SensorSuite:
     """RTK GNSS and IMU of N quads, seeded; call :meth:`sample` once per IMU tick.
 
@@ -412,10 +421,14 @@ class SensorSuite:
     def _refill(self, b: int) -> None:
         """Draw environment ``b``'s next block of IMU noise and bias."""
         z = self._rng[b].standard_normal((self._BLOCK, self.n, 12))
-        walk = np.cumsum(z[:, :, 6:] * self._walk, axis=0) + self._bias[b]
-        self._bias[b] = walk[-1]
-        self._bias_block[b] = walk
-        self._block[b] = z[:, :, :6] * self._white + walk
+        fill = _noise_block()
+        if fill is not None:  # the same arithmetic in one C call (noise_compiled)
+            fill(z, self._walk, self._white, self._bias[b], self._bias_block[b], self._block[b])
+        else:
+            walk = np.cumsum(z[:, :, 6:] * self._walk, axis=0) + self._bias[b]
+            self._bias[b] = walk[-1]
+            self._bias_block[b] = walk
+            self._block[b] = z[:, :, :6] * self._white + walk
         self._row[b] = 0
         self._filled[b] = True
 

@@ -1,5 +1,5 @@
-"""The command chain's border braking (mamtp_mj.sim3d.commands): its invariant, and its
-compiled twin (commands_compiled) against the numpy version, bit for bit."""
+"""The command chain (mamtp_mj.sim3d.commands): the border braking's invariant, and the
+compiled braking and set-points (commands_compiled) against the numpy versions, bit for bit."""
 
 from __future__ import annotations
 
@@ -51,3 +51,29 @@ def test_braking_caps_only_the_outward_speed_at_what_the_room_allows(q):
     np.testing.assert_allclose(np.sum(out * tangent, 1), np.sum(vel * tangent, 1), atol=1e-12)
     inward = np.sum(vel * radial, axis=1) <= 0.0
     assert np.array_equal(out[inward], vel[inward])  # never touched when not going out
+
+
+@given(st.integers(1, 3), st.integers(1, 4), st.integers(1, 4), st.integers(0, 2**31),
+       st.floats(-0.2, 1.2), st.booleans())
+@settings(max_examples=80, deadline=None)
+def test_the_compiled_setpoints_are_the_numpy_setpoints_bit_for_bit(b, n, m, seed, frac, some):
+    """Two steps of a chain over b environments: every field of every call, the whole fleet's
+    and some environments' (``envs``), as numpy computes it."""
+    task = TaskConfig(n_pursuers=n, n_evaders=m)
+    rng = np.random.default_rng(seed)
+    chains = [CommandChain(task, 4.0, 0.2, 0.25, 0.1, num_envs=b) for _ in range(2)]
+    assert chains[0]._fused is not None
+    chains[1]._fused = None
+    envs = np.sort(rng.choice(b, size=int(rng.integers(1, b + 1)), replace=False)) if some \
+        else None
+    for _ in range(2):
+        step = (rng.uniform(-4, 4, (b, n)), rng.uniform(-4, 4, (b, n)),
+                rng.normal(0, 1, (b, n, 2)), rng.normal(0, 1, (b, m, 2)))
+        est = (rng.uniform(-6, 6, (b * (n + m), 2)), rng.normal(0, 2, (b * (n + m), 2)),
+               rng.uniform(-3, 3, (b, m)))
+        got, want = [], []
+        for chain, out in zip(chains, (got, want), strict=True):
+            chain.begin_step(*step)
+            out += [np.copy(a) for a in chain.setpoints(frac, *est, envs)]
+        for a, w in zip(got, want, strict=True):
+            assert np.array_equal(a, w) and np.array_equal(np.signbit(a), np.signbit(w))
