@@ -25,6 +25,7 @@ collective thrust (altitude), then yaw torque, scaled down to what the rotors ha
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import subprocess
@@ -326,9 +327,10 @@ class _Batch:
     thrust: np.ndarray
     ref: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
-    @property
+    @functools.cached_property
     def addresses(self) -> tuple[int, int, int, int]:
-        """The raw addresses of state, cmd, thrust and ref (fixed for the batch's life)."""
+        """The raw addresses of state, cmd, thrust and ref (fixed for the batch's life: read
+        once)."""
         return (self.state.ctypes.data, self.cmd.ctypes.data, self.thrust.ctypes.data,
                 self.ref.ctypes.data)
 

@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mamtp_mj.sim3d.exact_kernel import exact_kernel
+from mamtp_mj.sim3d.exact_kernel import address, exact_kernel
 
 _SOURCE = r"""
 /* rows q < n of xy, vel_now, vel [n, 2] -> out [n, 2]; prm: limit, lag, brake */
@@ -51,7 +51,7 @@ def compiled_brake(limit: float, lag: float, brake: float
     def brake_at_border(xy: np.ndarray, vel_now: np.ndarray, vel: np.ndarray) -> np.ndarray:
         arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (xy, vel_now, vel)]
         out = np.empty_like(arrays[2])
-        fn(len(out), *(a.ctypes.data for a in arrays), prm.ctypes.data, out.ctypes.data)
+        fn(len(out), *(address(a) for a in arrays), address(prm), address(out))
         return out
 
     return brake_at_border
@@ -136,8 +136,8 @@ def compiled_setpoints(limit: float, lag: float, brake: float
         wanted, vel, acc = np.empty((k, 2)), np.empty((k, 2)), np.empty((k, 2))
         yaw, rate = np.empty(k), np.empty(k)
         held = [np.ascontiguousarray(a, dtype=np.float64) for a in arrays]  # alive for the call
-        fn(b, n, m, scal.ctypes.data, *(a.ctypes.data for a in held), wanted.ctypes.data,
-           vel.ctypes.data, yaw.ctypes.data, rate.ctypes.data, acc.ctypes.data)
+        fn(b, n, m, address(scal), *(address(a) for a in held), address(wanted),
+           address(vel), address(yaw), address(rate), address(acc))
         return vel, yaw, rate, acc
 
     return setpoints

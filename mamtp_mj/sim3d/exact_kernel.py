@@ -51,6 +51,16 @@ def exact_kernel(name: str, source: str, argtypes: Sequence[Any], restype: Any, 
     return fn
 
 
+def address(a: np.ndarray) -> int:
+    """The data address of a C-contiguous array for a kernel call: through the buffer protocol
+    (a third of ``a.ctypes.data``'s microsecond, which adds up at 500 Hz), or ``a.ctypes.data``
+    where the array exports no writable buffer (read-only, empty)."""
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError, BufferError):
+        return a.ctypes.data
+
+
 def _numpy_blas() -> Path | None:
     """The OpenBLAS library bundled with numpy (its wheels put it beside the package, in
     ``numpy.libs`` or ``numpy/.libs``), or None (numpy built against another BLAS)."""

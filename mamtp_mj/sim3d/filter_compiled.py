@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from mamtp_mj.sim3d.exact_kernel import exact_library, numpy_blas_function
+from mamtp_mj.sim3d.exact_kernel import address, exact_library, numpy_blas_function
 
 _SOURCE = r"""
 typedef void (*gemm_t)(int, int, int, int64_t, int64_t, int64_t, double, const double*, int64_t,
@@ -291,7 +291,7 @@ _ARGS = {
 
 
 def _addr(a: np.ndarray | None) -> int | None:
-    return None if a is None else a.ctypes.data
+    return None if a is None else address(a)
 
 
 @dataclass(frozen=True)
@@ -318,10 +318,10 @@ class FilterKernels:
         m = len(k)
         rot, rvec, angle, half = np.empty((m, 3, 3)), np.empty((m, 3)), np.empty(m), np.empty(m)
         self.fns["mamtp_filter_predict"](
-            self.gemm, self.gemv, m, _addr(rows), k.ctypes.data, dt, g.ctypes.data,
-            self.rot_table.ctypes.data, imu_sum.ctypes.data, bias.ctypes.data, pos.ctypes.data,
-            vel.ctypes.data, quat.ctypes.data, cov_wf.ctypes.data, rot.ctypes.data,
-            rvec.ctypes.data, angle.ctypes.data, half.ctypes.data)
+            self.gemm, self.gemv, m, _addr(rows), address(k), dt, address(g),
+            address(self.rot_table), address(imu_sum), address(bias), address(pos),
+            address(vel), address(quat), address(cov_wf), address(rot),
+            address(rvec), address(angle), address(half))
         return rot, (rvec, angle, half)
 
     def rotate(self, rows: np.ndarray | None, rotation: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -331,9 +331,9 @@ class FilterKernels:
         rvec, angle, half = rotation
         c, s = np.cos(half), np.sin(half)
         self.fns["mamtp_filter_rotate"](
-            self.gemm, self.gemv, len(angle), _addr(rows), self.qmul_table.ctypes.data,
-            rvec.ctypes.data, angle.ctypes.data, c.ctypes.data, s.ctypes.data, int(norm_seq),
-            quat.ctypes.data)
+            self.gemm, self.gemv, len(angle), _addr(rows), address(self.qmul_table),
+            address(rvec), address(angle), address(c), address(s), int(norm_seq),
+            address(quat))
 
     def propagate(self, rows: np.ndarray | None, span: np.ndarray, rot: np.ndarray | None,
                   quat: np.ndarray, cov_wf: np.ndarray, cov: np.ndarray,
@@ -342,9 +342,9 @@ class FilterKernels:
         for that of ``quat``)."""
         rot = None if rot is None else np.ascontiguousarray(rot)
         self.fns["mamtp_filter_cov"](
-            self.gemm, self.gemv, len(span), _addr(rows), span.ctypes.data, _addr(rot),
-            self.rot_table.ctypes.data, quat.ctypes.data, cov_wf.ctypes.data, cov.ctypes.data,
-            q_density.ctypes.data)
+            self.gemm, self.gemv, len(span), _addr(rows), address(span), _addr(rot),
+            address(self.rot_table), address(quat), address(cov_wf), address(cov),
+            address(q_density))
 
     def fuse(self, rows: np.ndarray | None, age: np.ndarray, r_meas: np.ndarray,
              residual: np.ndarray, cov: np.ndarray, pos: np.ndarray, vel: np.ndarray,
@@ -357,10 +357,10 @@ class FilterKernels:
         rvec, angle, half = np.empty((m, 3)), np.empty(m), np.empty(m)
         residual = np.ascontiguousarray(residual)
         failed = self.fns["mamtp_filter_fuse"](
-            self.gemm, self.gesv, m, _addr(rows), age.ctypes.data, r_meas.ctypes.data,
-            residual.ctypes.data, cov.ctypes.data, pos.ctypes.data, vel.ctypes.data,
-            hist_pos.ctypes.data, hist_vel.ctypes.data, hist_pos.shape[0], hist_pos.shape[1],
-            bias.ctypes.data, rvec.ctypes.data, angle.ctypes.data, half.ctypes.data)
+            self.gemm, self.gesv, m, _addr(rows), address(age), address(r_meas),
+            address(residual), address(cov), address(pos), address(vel),
+            address(hist_pos), address(hist_vel), hist_pos.shape[0], hist_pos.shape[1],
+            address(bias), address(rvec), address(angle), address(half))
         if failed:
             raise np.linalg.LinAlgError("Singular matrix")
         return rvec, angle, half
@@ -370,8 +370,8 @@ class FilterKernels:
         """The output predictor's ``rot`` [N, 3, 3] and ``qvec`` [N, 4, 3] of the rows."""
         m = quat.shape[0] if rows is None else len(rows)
         self.fns["mamtp_filter_outputs"](
-            self.gemm, self.gemv, m, _addr(rows), self.rot_table.ctypes.data,
-            self.qvec_table.ctypes.data, quat.ctypes.data, rot.ctypes.data, qvec.ctypes.data)
+            self.gemm, self.gemv, m, _addr(rows), address(self.rot_table),
+            address(self.qvec_table), address(quat), address(rot), address(qvec))
 
 
 @functools.cache

@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mamtp_mj.sim3d.exact_kernel import exact_kernel
+from mamtp_mj.sim3d.exact_kernel import address, exact_kernel
 
 _SOURCE = r"""
 /* z [t, n, 12] draws; walk, white [6]; bias [n, 6] in (the bias before) and out (after);
@@ -54,7 +54,7 @@ def compiled_noise_block() -> NoiseBlock | None:
     def fill(z: np.ndarray, walk: np.ndarray, white: np.ndarray, bias: np.ndarray,
              bias_block: np.ndarray, block: np.ndarray) -> None:
         t, n = z.shape[0], z.shape[1]
-        fn(t, n, z.ctypes.data, walk.ctypes.data, white.ctypes.data, bias.ctypes.data,
-           bias_block.ctypes.data, block.ctypes.data)
+        fn(t, n, address(z), address(walk), address(white), address(bias),
+           address(bias_block), address(block))
 
     return fill

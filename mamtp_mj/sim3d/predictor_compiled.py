@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mamtp_mj.sim3d.exact_kernel import exact_kernel, numpy_blas_function
+from mamtp_mj.sim3d.exact_kernel import address, exact_kernel, numpy_blas_function
 
 _SOURCE = r"""
 typedef void (*gemv_t)(int, int, int64_t, int64_t, double, const double*, int64_t,
@@ -96,7 +96,7 @@ def compiled_predictor(check: Callable[[Predictor], bool]) -> Predictor | None:
         estimator passes the same ones at every tick: a read costs about a microsecond)."""
         held, addr = last[0]
         if len(held) != len(arrays) or any(a is not b for a, b in zip(arrays, held, strict=True)):
-            addr = [a.ctypes.data for a in arrays]
+            addr = [address(a) for a in arrays]
             last[0] = (arrays, addr)
         return addr
 
@@ -105,9 +105,9 @@ def compiled_predictor(check: Callable[[Predictor], bool]) -> Predictor | None:
         n = arrays[7].shape[0] if rows is None else len(rows)
         out = np.empty((n, 13))
         k_arr = None if isinstance(k, int) else np.ascontiguousarray(k, dtype=np.int64)
-        fn(gemv, n, None if rows is None else rows.ctypes.data,
-           None if k_arr is None else k_arr.ctypes.data, k if k_arr is None else 0, dt,
-           *addresses(arrays), out.ctypes.data)
+        fn(gemv, n, None if rows is None else address(rows),
+           None if k_arr is None else address(k_arr), k if k_arr is None else 0, dt,
+           *addresses(arrays), address(out))
         return out
 
     return predict if check(predict) else None

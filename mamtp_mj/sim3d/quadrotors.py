@@ -498,11 +498,13 @@ class Quadrotors:
 
     def _record_errors(self, active: np.ndarray, z: np.ndarray, p1: np.ndarray,
                        goal: np.ndarray) -> None:
-        """Altitude and tracking errors of the step, per environment as one environment
-        computes them."""
-        for b in np.flatnonzero(active):
-            self.alt_err[b] = float(np.mean(np.abs(z[b] - self.task.altitude)))
-            self.track_err[b] = float(np.mean(np.linalg.norm(p1[b] - goal[b], axis=-1)))
+        """Altitude and tracking errors of the step of the ``active`` environments [B] bool,
+        each as one environment computes it (numpy's mean over a row is the same alone or in a
+        stack of rows; tested)."""
+        idx = np.flatnonzero(active)
+        if len(idx):
+            self.alt_err[idx] = np.mean(np.abs(z[idx] - self.task.altitude), axis=1)
+            self.track_err[idx] = np.mean(np.linalg.norm(p1[idx] - goal[idx], axis=-1), axis=1)
 
     def _pursuer_contact(self, env: int = 0) -> bool:
         d = self.datas[env]

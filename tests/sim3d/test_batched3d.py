@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mamtp_mj.evaluation.episodes import episode_seed
 from mamtp_mj.evaluation.eval3d import evaluate_3d, run_episodes_3d_ids
 from mamtp_mj.evaluation.scripted import pure_pursuit_policy
 from mamtp_mj.sim3d.pursuit3d import Pursuit3D
+from mamtp_mj.sim3d.quadrotors import Quadrotors
 from mamtp_mj.task import TaskConfig
 
 TASK = TaskConfig(relative_speed=0.8, max_steps=25)
@@ -176,3 +181,20 @@ def test_the_estimate_model_is_the_measured_rates_and_a_power_law_between():
     # a 0.5 s policy step (the literal scale, 2 Hz) flies five times the physics of 0.1 s
     slow = TaskConfig(dt=0.5)
     assert eval3d.estimate_s(slow, 36, 2) == pytest.approx(5 * eval3d.estimate_s(task, 36, 2))
+
+
+@given(st.integers(1, 40), st.integers(1, 12), st.integers(0, 2**31))
+@settings(max_examples=60, deadline=None)
+def test_the_step_errors_of_a_batch_are_each_environments_own(b, n, seed):
+    """Quadrotors._record_errors over B environments at once gives each active environment
+    what the mean over its own pursuers gives, bit for bit; the others keep theirs."""
+    rng = np.random.default_rng(seed)
+    z = rng.normal(1.0, 0.3, (b, n)) * np.exp(rng.normal(0, 2, (b, n)))
+    p1, goal = rng.normal(0, 3, (b, n, 2)), rng.normal(0, 3, (b, n, 2))
+    active = rng.random(b) < 0.7
+    quads = SimpleNamespace(task=TaskConfig(), alt_err=np.full(b, -1.0), track_err=np.full(b, -1.0))
+    Quadrotors._record_errors(quads, active, z, p1, goal)
+    for e in range(b):
+        alt = float(np.mean(np.abs(z[e] - quads.task.altitude))) if active[e] else -1.0
+        track = float(np.mean(np.linalg.norm(p1[e] - goal[e], axis=-1))) if active[e] else -1.0
+        assert quads.alt_err[e] == alt and quads.track_err[e] == track
