@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mamtp_mj.sim3d.filter_compiled import FilterKernels, compiled_filter
-from mamtp_mj.sim3d.predictor_compiled import compiled_predictor
+from mamtp_mj.sim3d.predictor_compiled import compiled_predictor, compiled_yaw
 from mamtp_mj.sim3d.sensors import (
     _QMAT,
     _QMUL,
@@ -114,6 +114,12 @@ def _agrees_with_numpy(predict: Callable[..., np.ndarray], n: int = 64) -> bool:
 def _fast_predictor() -> Callable[..., np.ndarray] | None:
     """The compiled predictor, checked once per process (None: numpy predicts)."""
     return compiled_predictor(_agrees_with_numpy)
+
+
+@functools.cache
+def _fast_yaw() -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+    """The compiled headings (:func:`compiled_yaw`), built once per process (None: numpy)."""
+    return compiled_yaw()
 
 
 @functools.cache
@@ -295,7 +301,11 @@ class Estimator:
     def yaw_of(self, rows: np.ndarray) -> np.ndarray:
         """Estimated heading of the quads ``rows`` (indices), rad: ``yaw[rows]`` bit for bit
         (numpy's ``arctan2`` gives each element alone what it gives it in a longer array)."""
-        return quat_yaw(self.state[rows, 3:7])
+        fast = _fast_yaw()
+        state = self.state
+        if fast is None or not (state.flags.c_contiguous and rows.dtype == np.int64):
+            return quat_yaw(state[rows, 3:7])
+        return fast(state, rows)
 
     def only_envs(self, envs: np.ndarray | None) -> None:
         """From now on ``state`` and ``yaw`` are computed for the quads of the environments

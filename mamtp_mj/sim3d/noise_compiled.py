@@ -3,7 +3,8 @@ call: the bias random walk (a running sum over the block's ticks, as ``np.cumsum
 tick after the other), its offset by the bias before the block, and the white noise on top, in
 numpy's order without fused multiply-adds, so bit for bit numpy's block (tested). The draws
 themselves stay numpy's (the stream of every seed is unchanged). Where the kernel cannot be
-compiled, :func:`compiled_noise_block` returns None and numpy runs.
+compiled, :func:`compiled_noise_block` returns None and numpy runs. :func:`compiled_noise_add`
+adds a tick's rows of the blocks to the IMU samples of every environment in one call.
 """
 
 from __future__ import annotations
@@ -35,8 +36,20 @@ void mamtp_noise_block(int t, int n, const double* z, const double* walk, const 
   for (int j = 0; j < 6 * n; j++) bias[j] = bias_block[6 * (long)(t - 1) * n + j];
   free(sum);
 }
+
+/* imu [nb n, 6] += block [nb, t, n, 6] at row[b] of each environment b (none where -1) */
+void mamtp_noise_add(int nb, int t, int n, const int64_t* row, const double* block,
+                     double* imu) {
+  for (int b = 0; b < nb; b++) {
+    if (row[b] < 0) continue;
+    const double* src = block + 6 * (((long)b * t + row[b]) * n);
+    double* dst = imu + 6 * (long)b * n;
+    for (int j = 0; j < 6 * n; j++) dst[j] = dst[j] + src[j];
+  }
+}
 """
 
+NoiseAdd = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
 NoiseBlock = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
                       None]
 
@@ -58,3 +71,19 @@ def compiled_noise_block() -> NoiseBlock | None:
            address(bias_block), address(block))
 
     return fill
+
+
+def compiled_noise_add() -> NoiseAdd | None:
+    """``add(block, row, imu)``: ``imu`` [B n, 6] plus each environment's noise row ``row[b]``
+    (int64 [B]; -1: none) of ``block`` [B, T, n, 6], in place, as numpy adds it; None where the
+    kernel cannot be compiled."""
+    fn = exact_kernel("mamtp_noise_add", _SOURCE, [ctypes.c_int] * 3 + [ctypes.c_void_p] * 3,
+                      None, "the IMU noise", "adding it with numpy")
+    if fn is None:
+        return None
+
+    def add(block: np.ndarray, row: np.ndarray, imu: np.ndarray) -> None:
+        nb, t, n = block.shape[0], block.shape[1], block.shape[2]
+        fn(nb, t, n, address(row), address(block), address(imu))
+
+    return add

@@ -9,7 +9,8 @@ calls for them (``cblas_dgemv`` of the OpenBLAS bundled with numpy: numpy's stac
 products are BLAS's, and no order of plain products gives them in every case), and the
 quaternion's squared norm as numpy's ``einsum`` sums it. The kernel is checked against the
 numpy predictor on random states when it is first built; where it cannot be built, or the check
-fails, :func:`compiled_predictor` returns None and numpy runs.
+fails, :func:`compiled_predictor` returns None and numpy runs. :func:`compiled_yaw` computes
+the estimate's headings likewise (``arctan2``'s arguments in C, ``arctan2`` numpy's).
 """
 
 from __future__ import annotations
@@ -54,6 +55,15 @@ void mamtp_predict(void* gemv_fn, int n, const int64_t* rows, const int64_t* k, 
     for (int j = 0; j < 4; j++) qn[j] = quat[4 * q + j] + dq[j] * half_tau;
     double norm = sqrt((qn[0] * qn[0] + qn[2] * qn[2]) + (qn[1] * qn[1] + qn[3] * qn[3]));
     for (int j = 0; j < 4; j++) o[3 + j] = qn[j] / norm;
+  }
+}
+/* quat_yaw's arguments of arctan2 for the rows rows[0..n) of states [., 13]: y = 2 (w z + x y),
+   x = 1 - 2 (y^2 + z^2) */
+void mamtp_yaw_terms(int n, const int64_t* rows, const double* state, double* y, double* x) {
+  for (int r = 0; r < n; r++) {
+    const double* q = state + 13 * rows[r] + 3;
+    y[r] = 2.0 * (q[0] * q[3] + q[1] * q[2]);
+    x[r] = 1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]);
   }
 }
 """
@@ -111,3 +121,20 @@ def compiled_predictor(check: Callable[[Predictor], bool]) -> Predictor | None:
         return out
 
     return predict if check(predict) else None
+
+
+def compiled_yaw() -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+    """``yaw(state, rows) -> [len(rows)]``: :func:`~mamtp_mj.sim3d.sensors.quat_yaw` of the
+    quaternions of ``state`` [N, 13] (C-contiguous) in the rows ``rows`` (int64), the arguments
+    of ``arctan2`` in one C call and ``arctan2`` numpy's; None where it cannot be compiled."""
+    fn = exact_kernel("mamtp_yaw_terms", _SOURCE, [ctypes.c_int, *[ctypes.c_void_p] * 4], None,
+                      "the estimated headings", "computing them with numpy")
+    if fn is None:
+        return None
+
+    def yaw(state: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        y, x = np.empty(len(rows)), np.empty(len(rows))
+        fn(len(rows), address(rows), address(state), address(y), address(x))
+        return np.arctan2(y, x)
+
+    return yaw

@@ -28,7 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from mamtp_mj.sim3d.noise_compiled import NoiseBlock, compiled_noise_block
+from mamtp_mj.sim3d.noise_compiled import (
+    NoiseAdd,
+    NoiseBlock,
+    compiled_noise_add,
+    compiled_noise_block,
+)
 
 GRAVITY = 9.80665  # m/s^2, standard gravity: converts the data sheets' g to m/s^2
 MUJOCO_GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2, MuJoCo's default gravity (the scene's)
@@ -301,6 +306,12 @@ def _noise_block() -> NoiseBlock | None:
     return compiled_noise_block()
 
 
+@functools.cache
+def _noise_add() -> NoiseAdd | None:
+    """The compiled noise addition, built once per process (None: numpy adds)."""
+    return compiled_noise_add()
+
+
 class SensorSuite:
     """RTK GNSS and IMU of N quads, seeded; call :meth:`sample` once per IMU tick.
 
@@ -432,14 +443,24 @@ class SensorSuite:
         self._row[b] = 0
         self._filled[b] = True
 
-    def _noise(self, envs: np.ndarray) -> np.ndarray:
-        """White noise plus bias of this tick, [B, n, 6], advancing the environments ``envs``."""
-        need = envs[~self._filled[envs] | (self._row[envs] >= self._BLOCK)]
+    def _add_noise(self, imu: np.ndarray, which: np.ndarray, envs: np.ndarray | None) -> None:
+        """Add this tick's white noise plus bias to ``imu`` [B n, 6] (in place) in the
+        environments ``which`` (indices; ``envs`` the same as a [B] mask, or None for all),
+        advancing them."""
+        need = which[~self._filled[which] | (self._row[which] >= self._BLOCK)]
         for b in need:
             self._refill(int(b))
-        rows = self._block[self._envs, np.minimum(self._row, self._BLOCK - 1)]
-        self._row[envs] += 1
-        return rows
+        row = np.minimum(self._row, self._BLOCK - 1)
+        add = _noise_add()
+        if add is not None:  # one C call (noise_compiled), the same sums
+            add(self._block, row if envs is None else np.where(envs, row, -1), imu)
+        else:
+            noise = self._block[self._envs, row]
+            if envs is None:
+                imu += noise.reshape(-1, 6)
+            else:
+                imu[np.repeat(envs, self.n)] += noise[envs].reshape(-1, 6)
+        self._row[which] += 1
 
     def sample(self, truth: TrueState, envs: np.ndarray | None = None) -> Measurements:
         """Measurements of this IMU tick from the true state now; advances the tick (of the
@@ -469,12 +490,7 @@ class SensorSuite:
             taken = np.where(due, ticks, -1)
             return Measurements(tick_out, imu, tm.imu_dt, rtk,
                                 int(taken[0]) if nb == 1 else taken, truth, envs)
-        noise = self._noise(which)
-        if envs is None:
-            imu += noise.reshape(-1, 6)
-        else:
-            rows = np.repeat(envs, n)
-            imu[rows] += noise[envs].reshape(-1, 6)
+        self._add_noise(imu, which, envs)
         std = self.config.rtk_std
         for b in np.flatnonzero(due):
             fix = truth.pos[b * n:(b + 1) * n] + std * self._rtk_rng[b].standard_normal((n, 3))
@@ -520,7 +536,11 @@ class SensorSuite:
                 self._refill(b)
             row = 0
         self._srow = row + 1
-        imu += self._block[0, row] if nb == 1 else self._block[:, row].reshape(-1, 6)
+        add = _noise_add()
+        if add is not None:  # one C call (noise_compiled), the same sums
+            add(self._block, np.full(nb, row, dtype=np.int64), imu)
+        else:
+            imu += self._block[0, row] if nb == 1 else self._block[:, row].reshape(-1, 6)
         if due:
             std = self.config.rtk_std
             for b, q in enumerate(self._pending):

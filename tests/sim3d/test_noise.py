@@ -1,9 +1,10 @@
-"""The IMU noise block in C (mamtp_mj.sim3d.noise_compiled): numpy's block bit for bit, and a
-suite's measurements the same with and without it."""
+"""The IMU noise in C (mamtp_mj.sim3d.noise_compiled): numpy's block bit for bit, and a suite's
+measurements the same with and without the compiled block and addition."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -33,8 +34,11 @@ def test_the_compiled_noise_block_is_numpys_bit_for_bit(t, n, seed):
         assert np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
 
 
-def test_a_suite_measures_the_same_with_the_numpy_block(monkeypatch):
-    """Two environments, 600 ticks (three blocks of noise), one restarted midway."""
+@pytest.mark.parametrize("numpy_parts", [("_noise_block",), ("_noise_add",),
+                                         ("_noise_block", "_noise_add")])
+def test_a_suite_measures_the_same_with_numpy(monkeypatch, numpy_parts):
+    """Two environments, 600 ticks (three blocks of noise), one restarted midway (the
+    schedules part): the same measurements with numpy's block or addition or both."""
     rng = np.random.default_rng(1)
     truths = [TrueState(*(rng.normal(size=(6, 3)) for _ in range(3)), rng.normal(size=(6, 3)),
                         rng.normal(size=(6, 3))) for _ in range(600)]
@@ -49,5 +53,6 @@ def test_a_suite_measures_the_same_with_the_numpy_block(monkeypatch):
         return out
 
     compiled = measure()
-    monkeypatch.setattr(sensors, "_noise_block", lambda: None)
+    for name in numpy_parts:
+        monkeypatch.setattr(sensors, name, lambda: None)
     assert all(np.array_equal(a, b) for a, b in zip(compiled, measure(), strict=True))

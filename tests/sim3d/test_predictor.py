@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from mamtp_mj.sim3d import estimator
 from mamtp_mj.sim3d.pursuit3d import Pursuit3D
-from mamtp_mj.sim3d.sensors import quat_to_mat
+from mamtp_mj.sim3d.sensors import quat_to_mat, quat_yaw
 from mamtp_mj.task import TaskConfig
 
 
@@ -71,3 +71,16 @@ def test_a_batched_flight_is_the_same_with_the_numpy_predictor(monkeypatch):
     monkeypatch.setattr(estimator, "_fast_predictor", lambda: None)
     for a, b in zip(compiled, fly(), strict=True):
         assert np.array_equal(a, b)
+
+
+@given(st.integers(1, 60), st.integers(0, 2**31))
+@settings(max_examples=80, deadline=None)
+def test_the_compiled_headings_are_numpys_bit_for_bit(n, seed):
+    fast = estimator._fast_yaw()
+    assert fast is not None
+    rng = np.random.default_rng(seed)
+    state = rng.normal(size=(n, 13))
+    state[0, 3:7] = [0.0, -0.0, 0.0, -0.0]  # signed zeros into arctan2
+    rows = rng.permutation(n)[: rng.integers(1, n + 1)].astype(np.int64)
+    got, want = fast(state, rows), quat_yaw(state[rows, 3:7])
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
