@@ -102,12 +102,18 @@ def _agrees_with_numpy(predict: Callable[..., np.ndarray], n: int = 64) -> bool:
               (quat @ _QVEC).reshape(-1, 4, 3), np.array([0.0, 0.0, -9.81]),
               rng.normal(size=(n, 3)) * 3, rng.normal(size=(n, 3)), quat, rng.normal(size=(n, 3)))
     rows = rng.permutation(n)[: n // 2].astype(np.int64)
+    raw = np.concatenate([arrays[5], arrays[7], arrays[6], arrays[8] - arrays[1][:, 0:3]], 1)
+    k_env = rng.integers(0, 6, n // 2)  # per pair of quads, some without a sample (0)
+    k_quad = np.repeat(k_env, 2)
+    want = predicted_numpy(np.maximum(k_quad, 1), 0.002, slice(None), *arrays)
+    want[k_quad == 0] = raw[k_quad == 0]
     for k in (3, rng.integers(1, 6, n)):
         for sel, idx in ((slice(None), None), (rows, rows)):
             if not np.array_equal(predict(k, 0.002, idx, arrays),
                                   predicted_numpy(k, 0.002, sel, *arrays)):
                 return False
-    return True
+    return (np.array_equal(predict(k_env, 0.002, None, arrays, 2), want)
+            and np.array_equal(predict(k_env, 0.002, rows, arrays, 2), want[rows]))
 
 
 @functools.cache
@@ -326,6 +332,11 @@ class Estimator:
 
     def _output(self, rows: Any = slice(None)) -> np.ndarray:
         """The output of the quads ``rows`` (all by default; each row as in the full one)."""
+        fast = _fast_predictor()
+        if fast is not None:  # one C call; a quad with no sample since its filter step as it is
+            k = self._k if self._sync else self._n_sum
+            idx = None if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
+            return fast(k, self._dt, idx, self._predictor_arrays(), self.per_env)
         if self._sync:  # one sample count for all: a scalar (the same arithmetic)
             return self._unpredicted(rows) if self._k == 0 else self._predicted(self._k, rows)
         k_env = self._n_sum
@@ -344,16 +355,15 @@ class Estimator:
 
     def _predicted(self, k: Any, rows: Any = slice(None)) -> np.ndarray:
         """The filter state carried forward over the ``k`` IMU samples summed since its last
-        step (an int, or an int array [N] per quad), and the rates, of the quads
-        ``rows``: in one C call where it could be built (``predictor_compiled``, bit for bit),
-        else :func:`predicted_numpy`."""
-        arrays = (self._imu_sum, self.imu_bias, self._rot, self._qvec, self._g, self.pos,
-                  self.vel, self.quat, self._last_gyro)
-        fast = _fast_predictor()
-        if fast is None:
-            return predicted_numpy(k, self._dt, rows, *arrays)
-        idx = None if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
-        return fast(k, self._dt, idx, tuple(np.ascontiguousarray(a) for a in arrays))
+        step (an int, or an int array [N] per quad), and the rates, of the quads ``rows``, in
+        numpy (:func:`predicted_numpy`; the compiled predictor is :meth:`_output`'s)."""
+        return predicted_numpy(k, self._dt, rows, *self._predictor_arrays())
+
+    def _predictor_arrays(self) -> tuple[np.ndarray, ...]:
+        """What the output predictor reads (C-contiguous float64)."""
+        return tuple(np.ascontiguousarray(a) for a in (
+            self._imu_sum, self.imu_bias, self._rot, self._qvec, self._g, self.pos, self.vel,
+            self.quat, self._last_gyro))
 
     # ---- filter ----
     def update(self, meas: Measurements) -> bool:

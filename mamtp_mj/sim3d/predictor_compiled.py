@@ -29,21 +29,33 @@ typedef void (*gemv_t)(int, int, int64_t, int64_t, double, const double*, int64_
 enum { ROW_MAJOR = 101, NO_TRANS = 111 };
 
 /* out[r] (13 values) for quad q = rows[r] (r < n; rows NULL: q = r): the state carried forward
-   over k[q] samples (k NULL: k_all), as Estimator._predicted computes it. */
+   over k[q / per_env] samples (k NULL: k_all), as Estimator._predicted computes it; with no
+   sample (0) the state as it is, as Estimator._unpredicted gives it. */
 void mamtp_predict(void* gemv_fn, int n, const int64_t* rows, const int64_t* k, int64_t k_all,
-                   double dt, const double* imu_sum, const double* bias, const double* rot,
-                   const double* qvec, const double* g, const double* pos, const double* vel,
-                   const double* quat, const double* last_gyro, double* out) {
+                   int per_env, double dt, const double* imu_sum, const double* bias,
+                   const double* rot, const double* qvec, const double* g, const double* pos,
+                   const double* vel, const double* quat, const double* last_gyro,
+                   double* out) {
   gemv_t gemv = (gemv_t)gemv_fn;
   for (int r = 0; r < n; r++) {
     long q = rows ? (long)rows[r] : r;
-    double kd = (double)(k ? k[q] : k_all);
+    int64_t kq = k ? k[q / per_env] : k_all;
+    double* o = out + 13 * r;
+    if (kq == 0) {
+      for (int j = 0; j < 3; j++) {
+        o[j] = pos[3 * q + j];
+        o[7 + j] = vel[3 * q + j];
+        o[10 + j] = last_gyro[3 * q + j] - bias[6 * q + j];
+      }
+      for (int j = 0; j < 4; j++) o[3 + j] = quat[4 * q + j];
+      continue;
+    }
+    double kd = (double)kq;
     double tau = kd * dt, inv_k = 1.0 / kd, half_tau = 0.5 * tau;
     double mean[6], acc[3], dq[4];
     for (int j = 0; j < 6; j++) mean[j] = imu_sum[6 * q + j] * inv_k - bias[6 * q + j];
     gemv(ROW_MAJOR, NO_TRANS, 3, 3, 1.0, rot + 9 * q, 3, mean + 3, 1, 0.0, acc, 1);
     gemv(ROW_MAJOR, NO_TRANS, 4, 3, 1.0, qvec + 12 * q, 3, mean, 1, 0.0, dq, 1);
-    double* o = out + 13 * r;
     for (int j = 0; j < 3; j++) {
       double a = acc[j] + g[j], v0 = vel[3 * q + j];
       double v = v0 + a * tau;
@@ -82,7 +94,8 @@ def _kernel() -> tuple[ctypes._CFuncPtr, int] | None:
         return None
     fn = exact_kernel("mamtp_predict", _SOURCE,
                       [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
-                       ctypes.c_int64, ctypes.c_double, *[ctypes.c_void_p] * 10], None,
+                       ctypes.c_int64, ctypes.c_int, ctypes.c_double, *[ctypes.c_void_p] * 10],
+                      None,
                       "the output predictor", "predicting with numpy")
     if fn is None:
         return None
@@ -90,11 +103,11 @@ def _kernel() -> tuple[ctypes._CFuncPtr, int] | None:
 
 
 def compiled_predictor(check: Callable[[Predictor], bool]) -> Predictor | None:
-    """``predict(k, dt, rows, arrays) -> out [rows, 13]``, or None where the kernel cannot be
-    built or ``check(predict)`` (a comparison with the numpy predictor) fails. ``k``: an int
-    or an int64 array [N] per quad; ``rows``: quad indices, or None for all; ``arrays``: the
-    estimator's imu_sum, imu_bias, rot, qvec, g, pos, vel, quat, last_gyro (C-contiguous
-    float64)."""
+    """``predict(k, dt, rows, arrays, per_env=1) -> out [rows, 13]``, or None where the kernel
+    cannot be built or ``check(predict)`` (a comparison with the numpy predictor) fails. ``k``:
+    an int, or an int64 array with one count per ``per_env`` quads (0: no sample, the state
+    as it is); ``rows``: quad indices, or None for all; ``arrays``: the estimator's imu_sum,
+    imu_bias, rot, qvec, g, pos, vel, quat, last_gyro (C-contiguous float64)."""
     kernel = _kernel()
     if kernel is None:
         return None
@@ -111,12 +124,12 @@ def compiled_predictor(check: Callable[[Predictor], bool]) -> Predictor | None:
         return addr
 
     def predict(k: int | np.ndarray, dt: float, rows: np.ndarray | None,
-                arrays: tuple[np.ndarray, ...]) -> np.ndarray:
+                arrays: tuple[np.ndarray, ...], per_env: int = 1) -> np.ndarray:
         n = arrays[7].shape[0] if rows is None else len(rows)
         out = np.empty((n, 13))
         k_arr = None if isinstance(k, int) else np.ascontiguousarray(k, dtype=np.int64)
         fn(gemv, n, None if rows is None else address(rows),
-           None if k_arr is None else address(k_arr), k if k_arr is None else 0, dt,
+           None if k_arr is None else address(k_arr), k if k_arr is None else 0, per_env, dt,
            *addresses(arrays), address(out))
         return out
 

@@ -37,8 +37,31 @@ def test_the_compiled_predictor_is_numpys_bit_for_bit(n, seed, per_quad_k, some_
     assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
 
 
-def _numpy_as_kernel(k, dt, rows, arrays):
-    return estimator.predicted_numpy(k, dt, slice(None) if rows is None else rows, *arrays)
+@given(st.integers(1, 12), st.integers(1, 6), st.integers(0, 2**31), st.booleans())
+@settings(max_examples=80, deadline=None)
+def test_the_compiled_predictor_counts_per_environment(num_envs, per_env, seed, some_rows):
+    """Counts per environment (some 0: just reset, the state as it is), as the estimator
+    passes them."""
+    n = num_envs * per_env
+    rng = np.random.default_rng(seed)
+    arrays = _states(rng, n)
+    k = rng.integers(0, 6, num_envs)
+    rows = rng.permutation(n)[: rng.integers(1, n + 1)].astype(np.int64) if some_rows else None
+    got = estimator._fast_predictor()(k, 0.002, rows, arrays, per_env)
+    want = _numpy_as_kernel(k, 0.002, rows, arrays, per_env)
+    assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+
+
+def _numpy_as_kernel(k, dt, rows, arrays, per_env=1):
+    """The kernel's contract in numpy: k per ``per_env`` quads, 0 giving the state as it is."""
+    sel = slice(None) if rows is None else rows
+    if isinstance(k, int):
+        return estimator.predicted_numpy(k, dt, sel, *arrays)
+    k = np.repeat(k, per_env)
+    out = estimator.predicted_numpy(np.maximum(k, 1), dt, slice(None), *arrays)
+    raw = np.concatenate([arrays[5], arrays[7], arrays[6], arrays[8] - arrays[1][:, 0:3]], 1)
+    out[k == 0] = raw[k == 0]
+    return out[sel]
 
 
 def test_a_kernel_one_ulp_off_is_refused_by_the_check():
