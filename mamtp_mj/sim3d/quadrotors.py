@@ -33,6 +33,7 @@ from mamtp_mj.sim3d.safety import check_name, make_filter
 from mamtp_mj.sim3d.scene import Scene, build_scene
 from mamtp_mj.sim3d.sensors import PRESETS, ArenaViews, TruthReader, sensor_preset
 from mamtp_mj.sim3d.stepping import arena_stepper
+from mamtp_mj.sim3d.tick_compiled import compiled_tick_inputs
 from mamtp_mj.task import TaskConfig
 
 _BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
@@ -159,6 +160,9 @@ class Quadrotors:
         self.tick_every = 0 if layer is None else layer.every * sim.control_every
         self.tick_lead = 0.0 if layer is None else layer.lead
         self._gravity = float(np.linalg.norm(self.model.opt.gravity))  # m/s^2
+        g = self.controller.gains  # _predicted and _reference_pull in one C call (tick_compiled)
+        self._tick_inputs = None if layer is None else compiled_tick_inputs(
+            self.tick_lead, self._gravity, g.max_ref_error, g.omega_xy, g.along_frac)
         # the tick filter's last call, held until the next: where it changed a pursuer's
         # command [B, n], those quads' rows of the [B N] arrays, their set-points, and the path
         # velocities with them in place (None where it changed nothing)
@@ -385,8 +389,13 @@ class Quadrotors:
             envs = slice(None) if live is None else live
             want = vel_sp.reshape(nb, -1, 2)[envs, :n]
             est = self.navigator.state.reshape(nb, -1, self.navigator.state.shape[-1])[envs, :n]
-            pos, vel = self._predicted(est)
-            pull = self._reference_pull(est[..., :2], want, envs)
+            if self._tick_inputs is not None:
+                ref = self.controller.reference
+                ref = None if ref is None else ref.reshape(nb, -1, 2)[envs, :n]
+                pos, vel, pull = self._tick_inputs(est, ref, want)
+            else:
+                pos, vel = self._predicted(est)
+                pull = self._reference_pull(est[..., :2], want, envs)
             safe = self.tick_safety(pos, vel, want, pull)
             self._tick_on = np.zeros((nb, n), dtype=bool)
             self._tick_on[envs] = np.any(safe != want, axis=-1)

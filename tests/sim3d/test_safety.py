@@ -13,6 +13,7 @@ from mamtp_mj.episode import Frame
 from mamtp_mj.sim3d import safety
 from mamtp_mj.sim3d.pursuit3d import Pursuit3D
 from mamtp_mj.sim3d.quadrotors import Quadrotors, SimConfig
+from mamtp_mj.sim3d.tick_compiled import compiled_tick_inputs
 from mamtp_mj.task import TaskConfig
 
 PARAMS = safety.CbfParams()
@@ -423,3 +424,27 @@ def test_an_arena_that_ends_changes_nothing_for_the_arenas_still_flying():
         assert np.array_equal(runs[0].quads.safety_steps[[0, 2]], runs[1].quads.safety_steps[[0, 2]])
         engaged += int(t > 3 and runs[1].quads._tick_on[[0, 2]].any())
     assert engaged > 0 and not runs[1].active[1]  # the filter acted after the end
+
+
+@pytest.mark.parametrize("name", ["cbf100", "cbf"])  # a lead of 0.12 s, and none
+@pytest.mark.parametrize("b, n", [(1, 2), (3, 3)])
+def test_the_compiled_tick_inputs_are_numpys_bit_for_bit(name, b, n):
+    """tick_compiled against Quadrotors._predicted and _reference_pull on random fleets (errors
+    beyond max_ref_error, set-points at rest, slow and fast)."""
+    quads = Quadrotors(TaskConfig(n_pursuers=n, n_evaders=1), b, "ideal", SimConfig(safety=name))
+    g = quads.controller.gains
+    fast = compiled_tick_inputs(quads.tick_lead, quads._gravity, g.max_ref_error, g.omega_xy,
+                                g.along_frac)
+    assert fast is not None
+    rng = np.random.default_rng(7)
+    est = rng.normal(size=(b, n, 13))
+    est[..., 3:7] /= np.linalg.norm(est[..., 3:7], axis=-1, keepdims=True)
+    want = rng.normal(size=(b, n, 2)) * rng.choice([0.0, 0.05, 2.0], size=(b, n, 1))
+    quads.controller.reset(np.tile(np.r_[0, 0, 1.5, 1, 0, 0, 0, np.zeros(6)], (b * (n + 1), 1)))
+    quads.controller._batch.cmd[:, 7:9] = rng.normal(size=(b * (n + 1), 2))  # references
+    ref = quads.controller.reference.reshape(b, -1, 2)[:, :n]
+    got = fast(est, ref, want)
+    want_out = (*quads._predicted(est), quads._reference_pull(est[..., :2], want))
+    for a, w in zip(got, want_out, strict=True):
+        assert np.array_equal(a, w) and np.array_equal(np.signbit(a), np.signbit(w))
+    assert not np.any(fast(est, None, want)[2])  # no reference yet: no pull
