@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from mamtp_mj.sim3d.filter_check import filter_agrees_with_numpy
 from mamtp_mj.sim3d.filter_compiled import FilterKernels, compiled_filter
 from mamtp_mj.sim3d.predictor_compiled import compiled_predictor, compiled_yaw
 from mamtp_mj.sim3d.sensors import (
@@ -131,9 +132,8 @@ def _fast_yaw() -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
 @functools.cache
 def _fast_filter() -> FilterKernels | None:
     """The compiled filter step, checked once per process (None: numpy filters)."""
-    from mamtp_mj.sim3d.filter_check import filter_agrees_with_numpy
-
-    return compiled_filter(_QMAT, _QMUL, _QVEC, filter_agrees_with_numpy)
+    return compiled_filter(_QMAT, _QMUL, _QVEC,
+                           functools.partial(filter_agrees_with_numpy, estimator=Estimator))
 
 
 class Estimator:

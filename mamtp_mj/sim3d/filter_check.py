@@ -53,17 +53,16 @@ def fly_estimator(make: Callable[[], object], num_envs: int = 3, per_env: int = 
     return est
 
 
-def filter_agrees_with_numpy(kernels: FilterKernels) -> bool:
-    """Whether estimators filtering with ``kernels`` and with numpy end in the same state, bit
-    for bit, after :func:`fly_estimator` (one quad per environment too: the products numpy does
-    differently for a single row)."""
-    from mamtp_mj.sim3d.estimator import Estimator
-
+def filter_agrees_with_numpy(kernels: FilterKernels, estimator: type) -> bool:
+    """Whether estimators (of the class ``estimator``: the ``Estimator``, which calls this
+    check) filtering with ``kernels`` and with numpy end in the same state, bit for bit, after
+    :func:`fly_estimator` (one quad per environment too: the products numpy does differently
+    for a single row)."""
     suite = SensorSuite(sensor_preset("rtk"), 1, 0, 0.002)
 
     for num_envs, per_env in ((3, 2), (2, 1)):
-        def make(fast: FilterKernels | None, b: int = num_envs, k: int = per_env) -> Estimator:
-            est = Estimator(sensor_preset("rtk"), suite.timing, b * k, num_envs=b, compiled=False)
+        def make(fast: FilterKernels | None, b: int = num_envs, k: int = per_env) -> object:
+            est = estimator(sensor_preset("rtk"), suite.timing, b * k, num_envs=b, compiled=False)
             est._fast = fast
             return est
 

@@ -90,8 +90,8 @@ def test_a_kernel_one_ulp_off_is_refused_by_the_check():
         rot[0, 0, 0] = np.nextafter(rot[0, 0, 0], np.inf)
         return rot, rotation
 
-    assert filter_agrees_with_numpy(fast)
-    assert not filter_agrees_with_numpy(_Patched(fast, predict=predict_off))
+    assert filter_agrees_with_numpy(fast, Estimator)
+    assert not filter_agrees_with_numpy(_Patched(fast, predict=predict_off), Estimator)
 
 
 class _Patched:
