@@ -62,6 +62,30 @@ def quad_params(quad_model):
 
 
 @pytest.hookimpl(optionalhook=True)
+@pytest.fixture
+def fly_three_arenas():
+    """``fly(acts, record, reset_at=None)``: three 3v3 arenas (seeds 3, 4, 5) stepped with the
+    pursuers' commands ``acts`` [steps, 3, 3], arena 1 restarted (seed 9) before step
+    ``reset_at``; the arrays ``record(env)`` gives after every step, one list."""
+    import numpy as np
+
+    from mamtp_mj.sim3d.pursuit3d import Pursuit3D
+    from mamtp_mj.task import TaskConfig
+
+    def fly(acts, record, reset_at=None):
+        env = Pursuit3D(TaskConfig(max_steps=12), seed=[3, 4, 5], num_envs=3)
+        env.reset()
+        out = []
+        for i, a in enumerate(acts):
+            if i == reset_at:
+                env.reset_envs(np.array([1]), [9])
+            env.step(a)
+            out += record(env)
+        return out
+
+    return fly
+
+
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     """``-n auto`` (``pyproject.toml``): one process more than the cores, at most 5. Most of
     the suite's time is Ray sweeps whose drivers wait on their workers, so a process more than

@@ -335,8 +335,7 @@ class Estimator:
         fast = _fast_predictor()
         if fast is not None:  # one C call; a quad with no sample since its filter step as it is
             k = self._k if self._sync else self._n_sum
-            idx = None if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
-            return fast(k, self._dt, idx, self._predictor_arrays(), self.per_env)
+            return fast(k, self._dt, _index(rows), self._predictor_arrays(), self.per_env)
         if self._sync:  # one sample count for all: a scalar (the same arithmetic)
             return self._unpredicted(rows) if self._k == 0 else self._predicted(self._k, rows)
         k_env = self._n_sum

@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 from mamtp_mj.sim3d import estimator
 from mamtp_mj.sim3d.estimator import Estimator, _kalman_update
 from mamtp_mj.sim3d.filter_check import FILTER_STATE, filter_agrees_with_numpy, fly_estimator
-from mamtp_mj.sim3d.pursuit3d import Pursuit3D
 from mamtp_mj.sim3d.sensors import SensorSuite, sensor_preset
 from mamtp_mj.task import TaskConfig
 
@@ -105,26 +104,16 @@ class _Patched:
 
 
 @pytest.mark.slow
-def test_a_batched_flight_is_the_same_with_the_numpy_filter(monkeypatch):
+def test_a_batched_flight_is_the_same_with_the_numpy_filter(monkeypatch, fly_three_arenas):
     """Three 3v3 arenas, one of them reset after a few steps (the schedules part), random
     commands: the estimate and the true states after every step are those flown with numpy's
     filter."""
-    task = TaskConfig(max_steps=12)
-    acts = np.random.default_rng(5).uniform(-1, 1, (10, 3, task.n_pursuers))
+    acts = np.random.default_rng(5).uniform(-1, 1, (10, 3, TaskConfig().n_pursuers))
 
-    def fly() -> list[np.ndarray]:
-        env = Pursuit3D(task, seed=[3, 4, 5], num_envs=3)
-        env.reset()
-        out = []
-        for i, a in enumerate(acts):
-            if i == 4:
-                env.reset_envs(np.array([1]), [9])
-            env.step(a)
-            out += [env.true_states(), env.navigator.state.copy(),
-                    env.navigator.estimator.cov.copy()]
-        return out
+    def record(env):
+        return [env.true_states(), env.navigator.state.copy(), env.navigator.estimator.cov.copy()]
 
-    compiled = fly()
+    compiled = fly_three_arenas(acts, record, reset_at=4)
     monkeypatch.setattr(estimator, "_fast_filter", lambda: None)
-    for a, b in zip(compiled, fly(), strict=True):
+    for a, b in zip(compiled, fly_three_arenas(acts, record, reset_at=4), strict=True):
         assert np.array_equal(a, b)

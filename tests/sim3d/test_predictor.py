@@ -9,7 +9,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mamtp_mj.sim3d import estimator
-from mamtp_mj.sim3d.pursuit3d import Pursuit3D
 from mamtp_mj.sim3d.sensors import quat_to_mat, quat_yaw
 from mamtp_mj.task import TaskConfig
 
@@ -75,24 +74,17 @@ def test_a_kernel_one_ulp_off_is_refused_by_the_check():
 
 
 @pytest.mark.slow
-def test_a_batched_flight_is_the_same_with_the_numpy_predictor(monkeypatch):
+def test_a_batched_flight_is_the_same_with_the_numpy_predictor(monkeypatch, fly_three_arenas):
     """Three 3v3 arenas, eight policy steps of random commands: the estimate and the true
     states after every step are those flown with numpy's predictor."""
-    task = TaskConfig(max_steps=12)
-    acts = np.random.default_rng(2).uniform(-1, 1, (8, 3, task.n_pursuers))
+    acts = np.random.default_rng(2).uniform(-1, 1, (8, 3, TaskConfig().n_pursuers))
 
-    def fly() -> list[np.ndarray]:
-        env = Pursuit3D(task, seed=[3, 4, 5], num_envs=3)
-        env.reset()
-        out = []
-        for a in acts:
-            env.step(a)
-            out += [env.true_states(), env.navigator.state.copy()]
-        return out
+    def record(env):
+        return [env.true_states(), env.navigator.state.copy()]
 
-    compiled = fly()
+    compiled = fly_three_arenas(acts, record)
     monkeypatch.setattr(estimator, "_fast_predictor", lambda: None)
-    for a, b in zip(compiled, fly(), strict=True):
+    for a, b in zip(compiled, fly_three_arenas(acts, record), strict=True):
         assert np.array_equal(a, b)
 
 
